@@ -1,0 +1,37 @@
+# Two entry points: `make demo` and `make test`. Each builds the environment from nothing.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint clean system
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+# open3d needs Debian's libusb; install it only where it is missing (we are root on these machines).
+system:
+	@if ! ldconfig -p | grep -q libusb-1.0.so.0; then \
+		(apt-get update -qq && apt-get install -y -qq libusb-1.0-0) || \
+		{ echo "error: open3d needs libusb-1.0-0: apt-get install -y libusb-1.0-0" >&2; exit 1; }; \
+	fi
+
+# torch first, pinned to the CPU wheel on disk, so nothing below can pull a CUDA build.
+$(STAMP): $(BIN)/python pyproject.toml | system
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/autolabel demo --root data/demo
+
+test: $(STAMP)
+	$(BIN)/pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/lint-imports
+
+clean:
+	rm -rf $(VENV) data/demo

@@ -1,0 +1,1 @@
+"""The HTTP service (FastAPI); imports storage and the Prefect client, never the model."""

@@ -1,0 +1,1 @@
+"""Data model (frames, sequences, tracks) and the real LiDAR formats (KITTI, PCD/PLY, MCAP)."""

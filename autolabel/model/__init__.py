@@ -1,0 +1,1 @@
+"""M²-Track and M-Vanilla networks, their inputs, losses and configs."""

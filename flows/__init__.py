@@ -1,0 +1,1 @@
+"""Prefect flows and the `autolabel` command line; imports autolabel and storage."""

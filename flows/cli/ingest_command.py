@@ -1,0 +1,69 @@
+"""``autolabel ingest``: load a KITTI tracking root or MCAP recordings into the store.
+
+    autolabel ingest --format kitti --src ../kitti/training --dataset kitti [--store ./data/store]
+    autolabel ingest --format mcap --src drive.mcap --dataset ouster [--topic /points]
+
+Prints a per-sequence summary (frames, missing and empty sweeps, dropped points, boxes) on
+stdout and a progress bar on stderr. Bad input exits with code 2 and a message naming the file
+(and line); nothing is added to the store then.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+
+import typer
+
+from autolabel.errors import InputError
+from storage.ingest import ingest_kitti, ingest_mcap
+from storage.layout import DEFAULT_STORE_ROOT, open_store
+
+
+class SourceFormat(StrEnum):
+    kitti = "kitti"
+    mcap = "mcap"
+
+
+def ingest(
+    source_format: SourceFormat = typer.Option(
+        ..., "--format", help="kitti: a tracking root; mcap: a file or folder"
+    ),
+    src: Path = typer.Option(
+        ..., "--src", help="KITTI root (velodyne/, label_02/, calib/) or .mcap file/folder"
+    ),
+    dataset: str = typer.Option(..., "--dataset", help="dataset name in the store"),
+    store_root: Path = typer.Option(DEFAULT_STORE_ROOT, "--store", help="store root folder"),
+    sequence: list[str] = typer.Option(
+        [], "--sequence", help="KITTI: only these sequences (repeatable); MCAP: the sequence name of one file"
+    ),
+    topic: str | None = typer.Option(None, "--topic", help="MCAP point-cloud topic (default: most messages)"),
+    replace: bool = typer.Option(False, "--replace", help="swap sequences already ingested from other data"),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar on stderr"),
+) -> None:
+    """Ingest LiDAR sweeps (and KITTI ground truth) into the Parquet store."""
+    try:
+        store = open_store(store_root)
+        if source_format is SourceFormat.kitti:
+            if topic is not None:
+                raise InputError(src, "--topic applies to MCAP sources only")
+            summary = ingest_kitti(
+                store, src, dataset, sequences=sequence or None, replace=replace, progress=progress
+            )
+        else:
+            if len(sequence) > 1:
+                raise InputError(src, "an MCAP file is one sequence: give --sequence at most once")
+            name = sequence[0] if sequence else None
+            summary = ingest_mcap(
+                store, src, dataset, sequence=name, topic=topic, replace=replace, progress=progress
+            )
+    except InputError as error:
+        # Exit 2 here as well as in flows.cli.main, so the code holds however the app is invoked.
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(code=2) from error
+    typer.echo(summary.describe())
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``ingest`` to ``app``."""
+    app.command("ingest")(ingest)

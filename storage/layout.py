@@ -1,0 +1,192 @@
+"""Where the store keeps what, and the schema of every table.
+
+The store is a folder of immutable files, no database server and no database file::
+
+    ROOT/
+      sequences/dataset=D/sequence=S/unit=U/    one committed write unit
+          sequence.parquet   1 row: what was ingested (ingest unit only)
+          frames.parquet     1 row per frame: timestamp, counts, flags, where its points are
+          points.bin         every frame's points, raw little-endian float32 (N, C), concatenated
+          tracks.parquet     1 row per track   (when the unit has tracks)
+          boxes.parquet      1 row per box
+      _staging/              units being written; never read
+
+A *write unit* is everything one writer adds for one sequence: ``unit=ingest`` holds the frames
+and the ground truth of one ingest, ``unit=run-<run_id>`` the tracks of one run. A unit is built
+under ``_staging/`` and becomes visible by one atomic directory rename (storage.atomic), so
+readers, which only glob ``sequences/dataset=*/sequence=*/unit=*/<table>.parquet``, see a unit
+whole or not at all. The hive keys ``dataset``, ``sequence`` and ``unit`` come from the path
+and are not stored in the files.
+
+Points layout (chosen by benchmarks/bench_frame_read.py): one raw file per sequence with byte
+offsets in frames.parquet; reading a frame seeks and reads only that frame's bytes.
+Every glob also matches one zero-row ``dataset=_schema`` seed per table, so DuckDB views over an
+empty store still have their columns.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow as pa
+
+from storage.atomic import write_parquet_atomic
+
+DEFAULT_STORE_ROOT = Path("data/store")
+SEQUENCES_DIR = "sequences"
+STAGING_DIR = "_staging"
+SEED_NAME = "_schema"
+"""Dataset, sequence and unit name of the zero-row seed files (not a valid user name)."""
+INGEST_UNIT = "ingest"
+POINTS_FILE = "points.bin"
+POINT_DTYPE = "<f4"
+HIVE_KEYS: tuple[str, ...] = ("dataset", "sequence", "unit")
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+
+
+class MissingFromStore(LookupError):
+    """A dataset, sequence or frame that the store does not hold."""
+
+
+SEQUENCE_SCHEMA = pa.schema(
+    [
+        ("num_frames", pa.int64()),
+        ("num_missing", pa.int64()),
+        ("num_empty", pa.int64()),
+        ("num_points", pa.int64()),
+        ("dropped_nonfinite", pa.int64()),
+        ("dropped_zero", pa.int64()),  # points at exactly (0, 0, 0) (no return); null for KITTI
+        ("channels", pa.list_(pa.string())),
+        ("source_format", pa.string()),  # "kitti", "mcap" or whatever wrote the frames
+        ("source_path", pa.string()),
+        ("source_topic", pa.string()),  # MCAP topic read; null otherwise
+        ("fingerprint", pa.string()),  # identifies the source content, to tell a re-run from new data
+        ("ingested_at", pa.timestamp("us", tz="UTC")),
+    ]
+)
+
+FRAME_SCHEMA = pa.schema(
+    [
+        ("frame", pa.int64()),
+        ("timestamp", pa.float64()),  # seconds
+        ("num_points", pa.int64()),
+        ("num_channels", pa.int32()),
+        ("missing", pa.bool_()),  # no sweep recorded for this frame
+        ("dropped_nonfinite", pa.int64()),  # null where the reader only counts per sequence (MCAP)
+        ("points_file", pa.string()),  # relative to the unit folder
+        ("points_offset", pa.int64()),  # bytes
+        ("pose", pa.list_(pa.float64(), 16)),  # row-major (4, 4) LiDAR-to-world; null when unknown
+    ]
+)
+
+PROVENANCE_FIELDS: list[tuple[str, pa.DataType]] = [
+    ("source", pa.string()),  # ground_truth | pseudo | auto | human_reviewed
+    ("run_id", pa.string()),
+    ("model_id", pa.string()),
+    ("round", pa.int32()),  # SEMIM round
+]
+
+TRACK_SCHEMA = pa.schema(
+    [
+        ("track_id", pa.int64()),
+        ("category", pa.string()),
+        *PROVENANCE_FIELDS,
+        ("num_boxes", pa.int64()),
+        ("first_frame", pa.int64()),
+        ("last_frame", pa.int64()),
+    ]
+)
+
+BOX_SCHEMA = pa.schema(
+    [
+        ("track_id", pa.int64()),
+        ("frame", pa.int64()),
+        ("x", pa.float64()),
+        ("y", pa.float64()),
+        ("z", pa.float64()),
+        ("w", pa.float64()),
+        ("l", pa.float64()),
+        ("h", pa.float64()),
+        ("yaw", pa.float64()),
+        ("score", pa.float64()),  # per-box confidence in [0, 1]; null for ground truth
+        *PROVENANCE_FIELDS,
+        ("extras", pa.map_(pa.string(), pa.float64())),  # Track.extras, e.g. KITTI truncated/occluded
+    ]
+)
+
+TABLES: dict[str, pa.Schema] = {
+    "sequences": SEQUENCE_SCHEMA,
+    "frames": FRAME_SCHEMA,
+    "tracks": TRACK_SCHEMA,
+    "boxes": BOX_SCHEMA,
+}
+TABLE_FILES: dict[str, str] = {
+    "sequences": "sequence.parquet",
+    "frames": "frames.parquet",
+    "tracks": "tracks.parquet",
+    "boxes": "boxes.parquet",
+}
+
+
+@dataclass(frozen=True)
+class Store:
+    """A store root (an absolute path); open one with open_store."""
+
+    root: Path
+
+    @property
+    def sequences_dir(self) -> Path:
+        return self.root / SEQUENCES_DIR
+
+    @property
+    def staging_dir(self) -> Path:
+        return self.root / STAGING_DIR
+
+    def sequence_dir(self, dataset: str, sequence: str) -> Path:
+        """Folder of all write units of one sequence."""
+        return self.sequences_dir / f"dataset={dataset}" / f"sequence={sequence}"
+
+    def unit_dir(self, dataset: str, sequence: str, unit: str) -> Path:
+        """Folder of one committed write unit."""
+        return self.sequence_dir(dataset, sequence) / f"unit={unit}"
+
+    def table_glob(self, table: str) -> str:
+        """Glob of every committed file of ``table`` (one of TABLES)."""
+        return str(self.sequences_dir / "dataset=*" / "sequence=*" / "unit=*" / TABLE_FILES[table])
+
+    def seed_path(self, table: str) -> Path:
+        return self.unit_dir(SEED_NAME, SEED_NAME, SEED_NAME) / TABLE_FILES[table]
+
+
+def open_store(root: str | Path = DEFAULT_STORE_ROOT) -> Store:
+    """The store at ``root``, created (with its zero-row seed files) when absent."""
+    store = Store(Path(root).expanduser().resolve())
+    store.staging_dir.mkdir(parents=True, exist_ok=True)
+    for table, schema in TABLES.items():
+        seed = store.seed_path(table)
+        if not seed.is_file():
+            seed.parent.mkdir(parents=True, exist_ok=True)
+            write_parquet_atomic(seed, schema.empty_table())
+    return store
+
+
+def check_name(kind: str, name: str) -> str:
+    """``name`` if it is a valid dataset/sequence/run name, else ValueError.
+
+    Names become folder names and hive values, so they are restricted to letters, digits,
+    ``.``, ``_`` and ``-``, starting with a letter or digit (at most 128 characters).
+    """
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(
+            f"{kind} name {name!r} is not allowed: use letters, digits, '.', '_' and '-', "
+            "starting with a letter or digit"
+        )
+    return name
+
+
+def run_unit(run_id: str) -> str:
+    """The write-unit name of run ``run_id``."""
+    return f"run-{check_name('run id', run_id)}"

@@ -1,0 +1,28 @@
+"""Shared fixtures: paths to the real data in ../shared, skipped with a reason where absent."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+KITTI_MINI = SHARED_DATA / "kitti-tracking-mini" / "training"
+MCAP_DIR = SHARED_DATA / "mcap"
+
+
+@pytest.fixture(scope="session")
+def kitti_root() -> Path:
+    """Root of the real KITTI tracking mini set (velodyne/, label_02/, calib/)."""
+    if not (KITTI_MINI / "velodyne" / "0000").is_dir():
+        pytest.skip(f"real KITTI data not found at {KITTI_MINI} (needs ../shared/data beside the repo)")
+    return KITTI_MINI
+
+
+@pytest.fixture(scope="session")
+def mcap_dir() -> Path:
+    """Folder holding the real Ouster MCAP recordings."""
+    if not (MCAP_DIR / "ouster-os1-64-ros2.mcap").is_file():
+        pytest.skip(f"real MCAP recordings not found at {MCAP_DIR} (needs ../shared/data beside the repo)")
+    return MCAP_DIR

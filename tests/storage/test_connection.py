@@ -1,0 +1,105 @@
+"""DuckDB views over the store: live globbing, threads, and reading while another process writes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from storage.connection import ThreadCursors, connect
+from storage.frames import read_frame
+from storage.ingest import ingest_sources
+from storage.layout import Store, open_store
+from storage.tracks import write_tracks
+from tests.storage.samples import random_frame, random_track, synthetic_source
+
+REPO = Path(__file__).resolve().parents[2]
+
+WRITER = textwrap.dedent(
+    """
+    import sys, time
+    from storage.layout import open_store
+    from storage.tracks import write_tracks
+    from tests.storage.samples import random_track
+
+    store = open_store(sys.argv[1])
+    for run in range(int(sys.argv[2])):
+        tracks = [random_track(i, list(range(5)), seed=run) for i in range(4)]
+        write_tracks(store, "d", "s", tracks, run_id=f"r{run}", source="auto")
+        time.sleep(0.01)
+    """
+)
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Store:
+    store = open_store(tmp_path / "store")
+    frames = [random_frame(i, 300) for i in range(5)]
+    ingest_sources(store, "d", "synthetic", Path("/x"), [synthetic_source("s", frames)], progress=False)
+    return store
+
+
+def test_a_connection_sees_units_committed_after_it_opened(store: Store) -> None:
+    conn = connect(store)
+    assert conn.execute("SELECT count(*) FROM tracks").fetchone() == (0,)
+    write_tracks(store, "d", "s", [random_track(1, [0, 1])], run_id="late", source="auto")
+    assert conn.execute("SELECT count(*) FROM tracks").fetchone() == (1,)
+    assert conn.execute("SELECT sequence, unit FROM tracks").fetchone() == ("s", "run-late")
+
+
+def test_hive_keys_stay_strings(tmp_path: Path) -> None:
+    store = open_store(tmp_path / "store")
+    ingest_sources(
+        store, "d", "synthetic", Path("/x"), [synthetic_source("0007", [random_frame(0, 3)])], progress=False
+    )
+    conn = connect(store)
+    assert conn.execute("SELECT DISTINCT sequence FROM frames").fetchall() == [("0007",)]
+
+
+def test_one_cursor_per_thread(store: Store) -> None:
+    cursors = ThreadCursors(connect(store))
+    results: dict[int, tuple[int, object]] = {}
+
+    def work(k: int) -> None:
+        cursor = cursors.get()
+        assert cursors.get() is cursor
+        for _ in range(20):
+            count = cursor.execute("SELECT sum(num_points) FROM frames WHERE frame <= ?", [k]).fetchone()[0]
+        results[k] = (count, cursor)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert {k: v[0] for k, v in results.items()} == {k: 300 * (k + 1) for k in range(4)}
+    assert len({id(v[1]) for v in results.values()}) == 4
+
+
+def test_reading_while_another_process_writes(store: Store) -> None:
+    runs = 25
+    writer = subprocess.Popen([sys.executable, "-c", WRITER, str(store.root), str(runs)], cwd=REPO)
+    conn = connect(store)
+    seen: set[int] = set()
+    expected_points = random_frame(2, 300).points
+    try:
+        while writer.poll() is None:
+            per_unit = conn.execute(
+                "SELECT unit, count(*) FROM boxes WHERE unit LIKE 'run-%' GROUP BY unit"
+            ).fetchall()
+            # A unit is visible whole (4 tracks x 5 boxes) or not at all.
+            assert all(count == 20 for _, count in per_unit), per_unit
+            seen.add(len(per_unit))
+            np.testing.assert_array_equal(read_frame(store, "d", "s", 2).points, expected_points)
+    finally:
+        writer.wait(timeout=60)
+    assert writer.returncode == 0
+    assert conn.execute("SELECT count(DISTINCT unit) FROM tracks WHERE unit LIKE 'run-%'").fetchone() == (
+        runs,
+    )
+    assert len(seen) >= 2, f"the reader never saw the writer in progress: {seen}"

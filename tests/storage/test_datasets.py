@@ -1,0 +1,48 @@
+"""Catalog queries over several datasets and sequences."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autolabel.data.types import Frame
+from storage.connection import connect
+from storage.datasets import DatasetInfo, get_sequence, list_datasets, list_frames, list_sequences
+from storage.ingest import ingest_sources
+from storage.layout import MissingFromStore, open_store
+from tests.storage.samples import random_frame, synthetic_source
+
+
+def test_catalog(tmp_path: Path) -> None:
+    store = open_store(tmp_path / "store")
+    conn = connect(store)
+    assert list_datasets(conn) == []
+    missing = Frame(1, np.zeros((0, 4), np.float32), 0.1, missing=True)
+    ingest_sources(
+        store,
+        "b",
+        "synthetic",
+        Path("/x"),
+        [synthetic_source("s2", [random_frame(0, 7)]), synthetic_source("s1", [random_frame(0, 5), missing])],
+        progress=False,
+    )
+    ingest_sources(
+        store, "a", "synthetic", Path("/x"), [synthetic_source("s", [random_frame(0, 3)])], progress=False
+    )
+
+    assert list_datasets(conn) == [DatasetInfo("a", 1, 1, 3), DatasetInfo("b", 2, 3, 12)]
+    sequences = list_sequences(conn, "b")
+    assert [(s.name, s.num_frames, s.num_missing, s.num_points) for s in sequences] == [
+        ("s1", 2, 1, 5),
+        ("s2", 1, 0, 7),
+    ]
+    assert sequences[0].source_format == "synthetic" and sequences[0].channels == ("x", "y", "z", "r")
+    assert list_sequences(conn, "nope") == []
+    frames = list_frames(conn, "b", "s1")
+    assert [(f.index, f.num_points, f.missing) for f in frames] == [(0, 5, False), (1, 0, True)]
+    assert frames[1].timestamp == pytest.approx(0.1)
+    assert get_sequence(conn, "a", "s").num_points == 3
+    with pytest.raises(MissingFromStore):
+        get_sequence(conn, "a", "s9")
