@@ -18,6 +18,7 @@ count, i.e. they are the curves of all frames pooled.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -211,6 +212,24 @@ def format_table(report: OPEReport) -> str:
 
     rule = "-" * len(line(header))
     return "\n".join([line(header), rule, *map(line, rows[:-1]), rule, line(rows[-1])])
+
+
+def format_comparison(reports: Mapping[str, OPEReport]) -> str:
+    """Aligned text table, one row per tracker: mean Success / Precision, frames, per-category Success."""
+    categories = sorted({c for report in reports.values() for c in report.per_category})
+    header = ["tracker", "success", "precision", "frames", *(f"{c} succ." for c in categories)]
+    rows = [header]
+    for name, report in reports.items():
+        per = [f"{report.per_category[c].success:.1f}" if c in report.per_category else "-" for c in categories]
+        mean = report.mean
+        rows.append([name, f"{mean.success:.1f}", f"{mean.precision:.1f}", str(mean.frames), *per])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
+    lines = []
+    for row in rows:
+        cells = [cell.rjust(w) if i else cell.ljust(w) for i, (cell, w) in enumerate(zip(row, widths, strict=True))]
+        lines.append("  ".join(cells))
+    lines.insert(1, "-" * len(lines[0]))
+    return "\n".join(lines)
 
 
 def report_to_dict(report: OPEReport) -> dict[str, dict]:

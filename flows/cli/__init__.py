@@ -7,7 +7,6 @@ also under typer's CliRunner. Nothing else is caught: real bugs keep their trace
 
 from __future__ import annotations
 
-import click
 import typer
 from typer.core import TyperGroup
 
@@ -15,19 +14,27 @@ from autolabel.errors import ConfigError, InputError
 
 
 class BadInputExitsTwo(TyperGroup):
-    """A click group that turns bad-input errors into `error: FILE:LINE: reason` and exit 2."""
+    """A typer group that turns bad-input errors into `error: FILE:LINE: reason` and exit 2."""
 
-    def invoke(self, ctx: click.Context) -> object:
+    def invoke(self, ctx: typer.Context) -> object:
         try:
             return super().invoke(ctx)
         except (InputError, ConfigError) as error:
-            click.echo(f"error: {error}", err=True)
-            raise click.exceptions.Exit(2) from error
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(2) from error
 
 
 def build_app() -> typer.Typer:
     """The CLI with every command group registered (imports happen here, not at import time)."""
-    from flows.cli import export_command, ingest_command, simulate_command
+    from flows.cli import (
+        demo_command,
+        export_command,
+        ingest_command,
+        serve_command,
+        simulate_command,
+        tracker_commands,
+        train_command,
+    )
 
     app = typer.Typer(
         name="autolabel",
@@ -37,7 +44,15 @@ def build_app() -> typer.Typer:
         add_completion=False,
         pretty_exceptions_enable=False,
     )
-    for module in (simulate_command, ingest_command, export_command):
+    for module in (
+        simulate_command,
+        ingest_command,
+        export_command,
+        train_command,
+        tracker_commands,
+        serve_command,
+        demo_command,
+    ):
         module.register(app)
     return app
 

@@ -193,3 +193,17 @@ def test_plot_curves_writes_a_png_atomically(tmp_path: Path) -> None:
     assert target.read_bytes() != first
     assert sorted(p.name for p in target.parent.iterdir()) == ["ope.png"]  # no temporary left
     assert plt.get_fignums() == figures_before  # nothing registered with pyplot
+
+
+def test_format_comparison_lists_each_tracker_with_its_scores() -> None:
+    from autolabel.metrics import format_comparison
+
+    gt = np.array([[0.0, 0.0, 0.0, 2.0, 4.0, 1.5, 0.0]] * 4)
+    perfect = aggregate([evaluate_track(gt, gt, track_id=1, category="Car")])
+    shifted = gt.copy()
+    shifted[:, 0] += 5.0  # no overlap, 5 m off: only the t = 0 threshold passes
+    failed = aggregate([evaluate_track(gt, shifted, track_id=1, category="Car")])
+    lines = format_comparison({"perfect": perfect, "failed": failed}).splitlines()
+    assert lines[0].split() == ["tracker", "success", "precision", "frames", "Car", "succ."]
+    assert lines[2].split() == ["perfect", "100.0", "100.0", "4", "100.0"]
+    assert lines[3].split() == ["failed", "2.5", "0.0", "4", "2.5"]

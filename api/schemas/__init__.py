@@ -1,0 +1,1 @@
+"""Request and response models, one module per resource; inputs and outputs are separate."""

@@ -1,0 +1,51 @@
+"""Models of the service routes (liveness, readiness) and of written exports."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+ExportFormat = Literal["kitti", "openlabel", "mcap"]
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+
+
+class Ready(BaseModel):
+    """Whether the store answers, and whether the Prefect API does."""
+
+    model_config = ConfigDict(
+        json_schema_extra={"examples": [{"status": "ready", "store": "ok", "prefect": "absent", "sequences": 21}]}
+    )
+
+    status: Literal["ready", "degraded"] = Field(description="'degraded': labels serve, runs cannot start.")
+    store: Literal["ok"]
+    prefect: Literal["reachable", "unreachable", "absent"]
+    sequences: int = Field(description="Ingested sequences in the store.")
+
+
+class ExportCreate(BaseModel):
+    """Write an export into the export folder instead of downloading it."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{"format": "kitti", "target": "exports/0000.txt", "run_id": "3f2a"}]},
+    )
+
+    format: ExportFormat
+    target: str = Field(min_length=1, max_length=1024, description="File inside the export folder.")
+    overwrite: bool = False
+    category: str | None = Field(None, max_length=64)
+    source: Literal["ground_truth", "pseudo", "auto", "human_reviewed"] | None = None
+    run_id: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+    model_id: str | None = Field(None, max_length=128)
+    min_confidence: float | None = Field(None, ge=0, le=1)
+
+
+class ExportWritten(BaseModel):
+    path: str
+    format: ExportFormat
+    bytes: int
+    tracks: int

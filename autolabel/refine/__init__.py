@@ -1,0 +1,1 @@
+"""Offline refinement of tracks: keyframe gap-filling, smoothing, and the review queue."""

@@ -1,0 +1,1 @@
+"""Training: pair specs, augmentation, targets and the pair dataset."""

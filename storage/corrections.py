@@ -1,0 +1,139 @@
+"""Human corrections of tracks, stored as human-reviewed labels for the next SEMIM round.
+
+A correction is its own write unit, committed like every other one (staged, then one rename)::
+
+    sequences/dataset=D/sequence=S/unit=review-<UTC time>-<random>/
+        tracks.parquet, boxes.parquet   the corrected track, source "human_reviewed"
+        review.parquet                  1 row: who, when, which unit's track it corrects
+
+The corrected track keeps the numeric track id, run id and model id of the track it corrects,
+so ``read_tracks(conn, D, S, source="human_reviewed")`` hands SEMIM each reviewed track next
+to its provenance, and the review queue can leave reviewed tracks out by (run id, track id).
+Boxes a person confirmed carry no score: like ground truth, they are certain. Unit names sort
+by time, so of two corrections of one track the later sorts last.
+"""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from autolabel.data.types import Track
+from storage.atomic import commit_unit, remove_stale_staging, staged_folder, write_parquet
+from storage.frames import load_frame_index
+from storage.layout import Store, check_name
+from storage.tracks import write_track_files
+
+REVIEW_PREFIX = "review-"
+REVIEW_FILE = "review.parquet"
+REVIEW_SCHEMA = pa.schema(
+    [
+        ("reviewer", pa.string()),  # the API key's name
+        ("reviewed_at", pa.timestamp("us", tz="UTC")),
+        ("corrects_unit", pa.string()),  # unit of the corrected track ("ingest", "run-<id>", ...)
+        ("corrects_track_id", pa.int64()),
+        ("comment", pa.string()),
+    ]
+)
+
+
+@dataclass(frozen=True)
+class Review:
+    """Who corrected a track, when, and which (unit, track id) the correction replaces."""
+
+    reviewer: str
+    reviewed_at: datetime
+    corrects_unit: str
+    corrects_track_id: int
+    comment: str | None
+
+
+@dataclass(frozen=True)
+class Correction:
+    """What write_correction committed: the new unit and its one track."""
+
+    unit: str
+    track: Track
+    review: Review
+
+
+def is_review_unit(unit: str) -> bool:
+    return unit.startswith(REVIEW_PREFIX)
+
+
+def write_correction(
+    store: Store,
+    dataset: str,
+    sequence: str,
+    original: Track,
+    original_unit: str,
+    frames: np.ndarray,
+    boxes: np.ndarray,
+    *,
+    reviewer: str,
+    category: str | None = None,
+    comment: str | None = None,
+) -> Correction:
+    """Commit the corrected boxes of ``original`` (a track of ``original_unit``) as a review unit.
+
+    frames: (T,) int, strictly increasing, inside the sequence; boxes: (T, 7) LiDAR-frame boxes.
+    ValueError for frames outside the sequence, non-finite numbers or non-positive sizes;
+    MissingFromStore for a sequence that is not ingested.
+    """
+    index = load_frame_index(store, check_name("dataset", dataset), check_name("sequence", sequence))
+    frames = np.asarray(frames, dtype=np.int64)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(len(frames), 7)
+    if len(frames) and (frames.min() < 0 or frames.max() >= len(index)):
+        raise ValueError(f"frames must lie in 0..{len(index) - 1}, the frames of {dataset}/{sequence}")
+    if not np.isfinite(boxes).all():
+        raise ValueError("box values must be finite numbers")
+    if len(boxes) and (boxes[:, 3:6] <= 0).any():
+        raise ValueError("box sizes w, l, h must be positive (metres)")
+    corrected = Track(
+        track_id=original.track_id,
+        category=category or original.category,
+        frames=frames,
+        boxes=boxes,
+        source="human_reviewed",
+        run_id=original.run_id,
+        model_id=original.model_id,
+    )
+    now = datetime.now(UTC)
+    review = Review(reviewer, now, original_unit, original.track_id, comment)
+    unit = f"{REVIEW_PREFIX}{now:%Y%m%dT%H%M%S%f}-{uuid.uuid4().hex[:8]}"
+    remove_stale_staging(store.staging_dir)
+    with staged_folder(store.staging_dir) as folder:
+        write_track_files(
+            folder, [corrected], source="human_reviewed", run_id=original.run_id, model_id=original.model_id
+        )
+        row = {
+            "reviewer": [reviewer],
+            "reviewed_at": [now],
+            "corrects_unit": [original_unit],
+            "corrects_track_id": [original.track_id],
+            "comment": [comment],
+        }
+        write_parquet(folder / REVIEW_FILE, pa.table(row, schema=REVIEW_SCHEMA))
+        commit_unit(folder, store.unit_dir(dataset, sequence, unit))
+    return Correction(unit, corrected, review)
+
+
+def read_review(unit_dir: Path) -> Review | None:
+    """The review row of a committed review unit; None for other units."""
+    path = unit_dir / REVIEW_FILE
+    if not path.is_file():
+        return None
+    row = pq.read_table(path).to_pylist()[0]
+    return Review(
+        reviewer=row["reviewer"],
+        reviewed_at=row["reviewed_at"],
+        corrects_unit=row["corrects_unit"],
+        corrects_track_id=int(row["corrects_track_id"]),
+        comment=row["comment"],
+    )

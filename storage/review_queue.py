@@ -1,0 +1,69 @@
+"""The review queue: frames whose boxes a person should look at first, lowest confidence first.
+
+A frame's confidence is the lowest score among its scored boxes (pseudo labels and auto-labels;
+ground truth and human-reviewed boxes have none). Boxes of a track that already has a
+correction (a human_reviewed track with the same run id and track id, storage.corrections) are
+left out, so reviewing a track takes its frames off the queue. One DuckDB query over the store's
+globs: it sees each unit whole or not at all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import duckdb
+
+from storage.layout import SEED_NAME
+
+
+@dataclass(frozen=True)
+class QueuedFrame:
+    """One frame to review: its lowest and mean box score, and the box with the lowest score."""
+
+    dataset: str
+    sequence: str
+    frame: int
+    min_score: float
+    mean_score: float
+    num_boxes: int
+    lowest_unit: str
+    lowest_track_id: int
+
+
+_QUERY = """
+SELECT b.dataset, b.sequence, b.frame, min(b.score), avg(b.score), count(*),
+       arg_min(b.unit, b.score), arg_min(b.track_id, b.score)
+FROM boxes AS b
+WHERE b.score IS NOT NULL AND b.dataset <> ? {where}
+  AND NOT EXISTS (
+      SELECT 1 FROM tracks AS r
+      WHERE r.source = 'human_reviewed' AND r.dataset = b.dataset AND r.sequence = b.sequence
+        AND r.track_id = b.track_id AND r.run_id IS NOT DISTINCT FROM b.run_id)
+GROUP BY b.dataset, b.sequence, b.frame
+ORDER BY min(b.score), b.dataset, b.sequence, b.frame
+LIMIT ?
+"""
+
+
+def review_queue(
+    conn: duckdb.DuckDBPyConnection,
+    limit: int,
+    dataset: str | None = None,
+    sequence: str | None = None,
+) -> list[QueuedFrame]:
+    """Up to ``limit`` frames, lowest confidence first (ties by dataset, sequence, frame).
+
+    dataset/sequence: only that dataset or sequence (both None: the whole store).
+    """
+    where, params = "", [SEED_NAME]
+    if dataset is not None:
+        where += " AND b.dataset = ?"
+        params.append(dataset)
+    if sequence is not None:
+        where += " AND b.sequence = ?"
+        params.append(sequence)
+    rows = conn.execute(_QUERY.format(where=where), [*params, limit]).fetchall()
+    return [
+        QueuedFrame(d, s, int(f), float(lo), float(mean), int(n), unit, int(track))
+        for d, s, f, lo, mean, n, unit, track in rows
+    ]
