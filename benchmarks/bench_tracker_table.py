@@ -45,9 +45,9 @@ def main() -> None:
     parser.add_argument("--train-sequences", type=int, default=6)
     parser.add_argument("--test-sequences", type=int, default=3)
     parser.add_argument("--frames", type=int, default=80)
-    parser.add_argument("--epochs", type=int, default=20, help="M²-Track epochs")
-    parser.add_argument("--mvanilla-epochs", type=int, default=12)
-    parser.add_argument("--steps-per-epoch", type=int, default=120)
+    parser.add_argument("--epochs", type=int, default=16, help="M²-Track epochs")
+    parser.add_argument("--mvanilla-epochs", type=int, default=8)
+    parser.add_argument("--steps-per-epoch", type=int, default=100)
     args = parser.parse_args()
     torch.set_num_threads(2)
 

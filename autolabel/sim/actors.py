@@ -2,13 +2,14 @@
 
 Object frame: x along the heading, y to the left, z up, the box's bottom centre at the origin.
 Every mesh lies inside its amodal box [-l/2, l/2] x [-w/2, w/2] x [0, h] at every animation phase,
-so the box of constant size is the ground truth in every frame.
+BOX_SLACK_M clear of its sides, so the box of constant size is the ground truth in every frame.
 
 - Car: a body with a sloping bonnet, a glass cabin with a painted roof, four wheels, number plates
   and rear lights.
 - Van: a tall body, a short sloping nose, a steep windscreen and side windows.
 - Pedestrian: torso, head, swinging legs and arms (phase from the distance walked).
-- Cyclist: a bicycle (spoked wheels, frame, handlebar) and a leaning rider pedalling.
+- Cyclist: a bicycle (spoked wheels, frame, handlebar) and a leaning rider pedalling, some with
+  a backpack.
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ SIZE_STATISTICS_HWL: dict[str, tuple[tuple[float, float, float], tuple[float, fl
 }
 ANIMATION_PHASES = 12
 """Animated actors keep this many pre-built poses per gait or pedalling cycle."""
+BOX_SLACK_M = 0.05
+"""Gap between the surface and its box on each side (annotators draw boxes around the points,
+so range noise on a face must not carry half its points out of the box)."""
 
 
 class ActorModel:
@@ -89,30 +93,35 @@ def make_actor(category: str, size_wlh: tuple[float, float, float], rng: np.rand
         return ActorModel(category, size_wlh, lambda _: car)
     if category == "Van":
         # KITTI's "Van" spans people carriers (a car's shape, a long glass cabin) to panel vans.
-        van = _car(w, length, h, rng, belt_fraction=0.5) if rng.random() < 0.5 else _van(w, length, h, rng)
+        van = _car(w, length, h, rng, belt_fraction=0.5) if rng.random() < 0.85 else _van(w, length, h, rng)
         return ActorModel(category, size_wlh, lambda _: van)
     if category == "Pedestrian":
         albedo = (rng.uniform(0.08, 0.5), rng.uniform(0.08, 0.5))
         return ActorModel(category, size_wlh, lambda p: _pedestrian(w, length, h, p, albedo), rng.uniform(1.2, 1.6))
     if category == "Cyclist":
         albedo = (rng.uniform(0.1, 0.5), rng.uniform(0.2, 0.5))
-        return ActorModel(category, size_wlh, lambda p: _cyclist(p, albedo), rng.uniform(4.0, 6.0))
+        backpack = rng.random() < 0.5
+        return ActorModel(category, size_wlh, lambda p: _cyclist(p, albedo, backpack), rng.uniform(4.0, 6.0))
     raise ValueError(f"unknown category {category!r}")
 
 
-def _fit_scale(mesh: Mesh, size_wlh: tuple[float, float, float]) -> np.ndarray:
-    """Per-axis factors (<= 1, about the bottom centre) that bring ``mesh`` inside the box."""
+def _inner_half_extent(size_wlh: tuple[float, float, float]) -> np.ndarray:
+    """(l/2, w/2, h) less BOX_SLACK_M: the room the surface may fill inside its box."""
     w, length, h = size_wlh
+    return np.array([length / 2 - BOX_SLACK_M, w / 2 - BOX_SLACK_M, h - BOX_SLACK_M / 2])
+
+
+def _fit_scale(mesh: Mesh, size_wlh: tuple[float, float, float]) -> np.ndarray:
+    """Per-axis factors (about the bottom centre) that make ``mesh`` fill the box less its slack."""
     v = mesh.vertices.astype(np.float64)
     extent = np.maximum(np.concatenate([np.abs(v[:, :2]).max(0), [v[:, 2].max()]]), 1e-6)
-    return np.minimum(1.0, np.array([length / 2, w / 2, h]) / extent)
+    return np.minimum(1.0, _inner_half_extent(size_wlh) / extent)
 
 
 def _fit(mesh: Mesh, size_wlh: tuple[float, float, float], scale: np.ndarray) -> Mesh:
     """Scale by ``scale``, then clip what a pose still pokes out, so the mesh lies inside the box."""
-    w, length, h = size_wlh
-    v = mesh.vertices.astype(np.float64) * scale
-    v = np.clip(v, [-length / 2, -w / 2, 0.0], [length / 2, w / 2, h])
+    inner = _inner_half_extent(size_wlh)
+    v = np.clip(mesh.vertices.astype(np.float64) * scale, [-inner[0], -inner[1], 0.0], inner)
     return Mesh(v.astype(np.float32), mesh.triangles, mesh.material, mesh.albedo)
 
 
@@ -145,15 +154,18 @@ def _van(w: float, length: float, h: float, rng: np.random.Generator) -> Mesh:
     slope = np.arctan2(0.55, h - waist)
     windscreen = box((0.03, 0.9 * w, (h - waist) / np.cos(slope) * 0.8), (0, 0, 0), 0.0, Material.GLASS)
     windscreen = windscreen.transformed(_pitch(-slope), [xf - nose - 0.3, 0.0, (waist + h) / 2])
-    # Passenger vans are glazed along most of the upper body, panel vans only at the cab; the
-    # rear doors are solid panels.
+    # Passenger vans are glazed along most of the upper body and at the back, panel vans only at
+    # the cab.
     band_front = xf - nose - 0.35
-    band_rear = xr + 0.35 if rng.random() < 0.5 else band_front - 0.9
+    glazed = rng.random() < 0.5
+    band_rear = xr + 0.35 if glazed else band_front - 0.9
     band_h = 0.5 * (h - waist)
     band_z = waist + 0.55 * (h - waist)
     band_x = (band_front + band_rear) / 2
     windows = [box((band_front - band_rear, 0.03, band_h), (band_x, side * (w / 2 - 0.01), band_z), 0.0, Material.GLASS)
                for side in (-1, 1)]
+    if glazed:
+        windows.append(box((0.03, 0.8 * w, band_h), (xr + 0.01, 0.0, band_z), 0.0, Material.GLASS))
     return merge_meshes([lower, upper, windscreen, *windows, *_wheels(w, length, h * 0.75),
                          *_plates_and_lights(w, length, clearance, waist + 0.2)])
 
@@ -219,7 +231,7 @@ def _pedestrian(w: float, length: float, h: float, phase: float, albedo: tuple[f
     return merge_meshes(parts)
 
 
-def _cyclist(phase: float, albedo: tuple[float, float]) -> Mesh:
+def _cyclist(phase: float, albedo: tuple[float, float], backpack: bool) -> Mesh:
     """Built at real-world scale (1.75 m long, ~1.7 m tall); _fit scales it to the box."""
     clothes, frame_albedo = albedo
     r_wheel = 0.34
@@ -240,7 +252,9 @@ def _cyclist(phase: float, albedo: tuple[float, float]) -> Mesh:
     parts.append(box((0.05, 0.56, 0.04), bar, 0.0, Material.METAL, frame_albedo))
     hip = seat + [0.0, 0.0, 0.06]
     shoulder = np.array([0.22, 0.0, 1.42])
-    parts.append(_limb(hip, shoulder, 0.42, 0.28, Material.CLOTH, clothes))
+    parts.append(_limb(hip, shoulder, 0.44, 0.28, Material.CLOTH, clothes))
+    if backpack:  # on the rider's back, leaning with the torso
+        parts.append(_limb(hip + [-0.12, 0.0, 0.18], shoulder + [-0.14, 0.0, -0.04], 0.34, 0.18, Material.CLOTH, 0.3))
     parts.append(ellipsoid((0.12, 0.11, 0.13), Material.SKIN, 0.3, rings=4, segments=6).placed(0.3, 0.0, 1.57, 0.0))
     for side, offset in ((-1, 0.0), (1, np.pi)):
         y = side * 0.12

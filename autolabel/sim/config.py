@@ -70,9 +70,12 @@ class WorldConfig:
     tree_stretch_probability: float = 0.6
     hedge_probability: float = 0.45
     parked_spacing_m: tuple[float, float] = (0.6, 3.0)
-    parking_occupancy: float = 0.5
+    parking_occupancy: float = 0.4
     """Fraction of the parking lanes' length occupied by stretches of parked vehicles."""
     parked_van_fraction: float = 0.0
+    """Share of parked vehicles that are vans. KITTI parks vans as often as cars, but parked in a
+    row a van shows only its top above the cars in front; KITTI sequence 0000's vans at 20-30 m
+    show 368 points, so by default vans are moving traffic (see autolabel.sim.realism)."""
     margin_m: float = 130.0
     """Scene extent beyond the ego's route (the sensor sees up to 120 m)."""
     back_buildings_per_100m: float = 4.0
@@ -107,9 +110,9 @@ class TrafficConfig:
     categories: tuple[str, ...] = CATEGORIES
     """Categories that are placed as moving objects and labelled. Parked vehicles are always
     placed as scenery; they are labelled only when their category is listed."""
-    vehicles_per_100m: float = 2.5
+    vehicles_per_100m: float = 1.5
     """Moving cars and vans per 100 m of each driving lane."""
-    van_fraction: float = 0.25
+    van_fraction: float = 0.35
     cyclists_per_100m: float = 0.8
     turning_fraction: float = 0.3
     """Chance that a moving vehicle turns off into a side street on its way."""

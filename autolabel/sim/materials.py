@@ -48,17 +48,20 @@ class MaterialProperties(NamedTuple):
     specular: float = 0.0
 
 
+# Calibrated against KITTI sequence 0000 (benchmarks/bench_simulator.py prints the comparison): car
+# paint loses many oblique returns (clear coat mirrors them away, dark and metallic paints echo
+# weakly), which is why real car point clouds are patchy.
 MATERIAL_PROPERTIES: dict[Material, MaterialProperties] = {
     Material.ASPHALT: MaterialProperties(0.30, 0.00, 0.00, False),
     Material.TERRAIN: MaterialProperties(0.28, 0.02, 0.01, False),
     Material.CONCRETE: MaterialProperties(0.36, 0.00, 0.00, False),
     Material.LANE_PAINT: MaterialProperties(0.65, 0.00, 0.00, True),
     Material.FACADE: MaterialProperties(0.35, 0.01, 0.00, False),
-    Material.GLASS: MaterialProperties(0.10, 0.40, 0.08, False, 0.3),
+    Material.GLASS: MaterialProperties(0.10, 0.40, 0.08, False, 0.5),
     Material.METAL: MaterialProperties(0.40, 0.05, 0.00, False, 0.3),
     Material.FOLIAGE: MaterialProperties(0.30, 0.30, 0.12, False),
     Material.BARK: MaterialProperties(0.25, 0.00, 0.01, False),
-    Material.PAINT: MaterialProperties(0.35, 0.03, 0.00, False, 0.4),
+    Material.PAINT: MaterialProperties(0.35, 0.15, 0.00, False, 0.7),
     Material.TIRE: MaterialProperties(0.06, 0.10, 0.00, False),
     Material.RETROREFLECTOR: MaterialProperties(0.95, 0.00, 0.00, True),
     Material.CLOTH: MaterialProperties(0.30, 0.03, 0.01, False),

@@ -18,7 +18,7 @@ from autolabel.sim.config import SimConfig
 from autolabel.sim.junction import crosses_junction
 from autolabel.sim.layout import Path2D, StreetLayout
 from autolabel.sim.motion import follow, group_offsets, sample_moving_speed, stationary, sway, walking_speeds
-from autolabel.sim.population import Placed, ScenePlan, shape_seed
+from autolabel.sim.population import Placed, ScenePlan, clear_of, shape_seed
 
 _PERSON_CLEARANCE_M = 0.85
 """Centres of two people never come closer (KITTI pedestrian boxes are ~0.75 x 0.9 m)."""
@@ -96,22 +96,12 @@ def _crossing(layout: StreetLayout, s_cross: float, first_frame: int, config: Si
 def _without_conflicts(people: list[Placed], vehicles: Sequence[Placed], n_frames: int) -> list[Placed]:
     """``people`` minus those (later ones first) who come too close to an earlier one or a vehicle."""
     frames = np.arange(0, n_frames, _CHECK_EVERY)
-    if vehicles:
-        car_xy = np.stack([v.trajectory.xy[frames] for v in vehicles])  # (V, F, 2)
-        car_heading = np.stack([v.trajectory.heading[frames] for v in vehicles])
-        half = np.array([(v.size_wlh[1] / 2, v.size_wlh[0] / 2) for v in vehicles]) + _VEHICLE_CLEARANCE_M
     kept: list[Placed] = []
     kept_xy: list[np.ndarray] = []
-    for person in people:
+    for person in clear_of(people, vehicles, n_frames, _VEHICLE_CLEARANCE_M, _CHECK_EVERY):
         xy = person.trajectory.xy[frames]
         if kept_xy and np.any(np.linalg.norm(np.stack(kept_xy) - xy, axis=-1) < _PERSON_CLEARANCE_M):
             continue
-        if vehicles:
-            d = xy[None] - car_xy
-            c, s = np.cos(car_heading), np.sin(car_heading)
-            along, across = d[..., 0] * c + d[..., 1] * s, -d[..., 0] * s + d[..., 1] * c
-            if np.any((np.abs(along) < half[:, 0:1]) & (np.abs(across) < half[:, 1:2])):
-                continue
         kept.append(person)
         kept_xy.append(xy)
     return kept

@@ -7,6 +7,7 @@ and parked vehicles fill the parking lanes bumper to bumper with gaps.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,8 +67,10 @@ def place_lane_traffic(layout: StreetLayout, plan: ScenePlan, config: SimConfig,
                        rng: np.random.Generator) -> tuple[Trajectory, list[Placed]]:
     """The ego's trajectory and the moving vehicles and cyclists of both lanes."""
     ego_cfg = config.ego
-    ego = LaneMember(EGO_KEY, plan.ego_start_s, EGO_LENGTH_M, plan.ego_cruise,
-                     plan.ego_cruise * rng.uniform(0.6, 1.0), lateral=VEHICLE_LATERAL_M, max_accel=ego_cfg.acceleration,
+    # KITTI's ego keeps its distance: the nearest car ahead in its lane is 17 m away at the 10th
+    # percentile and 29 m at the median (labels of sequences 0001-0020), hence a 2.5-4 s headway.
+    ego = LaneMember(EGO_KEY, plan.ego_start_s, EGO_LENGTH_M, plan.ego_cruise, plan.ego_cruise * rng.uniform(0.6, 1.0),
+                     lateral=VEHICLE_LATERAL_M, max_accel=ego_cfg.acceleration,
                      comfortable_decel=ego_cfg.deceleration, time_gap_s=rng.uniform(2.5, 4.0))
     placed: list[Placed] = []
     ego_trajectory = None
@@ -179,3 +182,23 @@ def _parking_allowed(layout: StreetLayout, side: int, s0: float, s1: float) -> b
     if any(abs(c - s) < 10.0 for c in layout.crossings for s in (s0, s1)):
         return False
     return bool(np.abs(layout.road.curvature_at(span)).max() < 1 / 150.0)
+
+
+def clear_of(candidates: Sequence[Placed], obstacles: Sequence[Placed], n_frames: int, margin_m: float,
+             every: int = 2) -> list[Placed]:
+    """The candidates whose centre never enters an obstacle's box grown by ``margin_m`` (checked
+    every ``every`` frames): cyclists a turning car would sweep over, people in its way."""
+    if not obstacles:
+        return list(candidates)
+    frames = np.arange(0, n_frames, every)
+    xy = np.stack([o.trajectory.xy[frames] for o in obstacles])  # (O, F, 2)
+    heading = np.stack([o.trajectory.heading[frames] for o in obstacles])
+    half = np.array([(o.size_wlh[1] / 2, o.size_wlh[0] / 2) for o in obstacles]) + margin_m  # (O, 2)
+    cos, sin = np.cos(heading), np.sin(heading)
+    kept = []
+    for candidate in candidates:
+        d = candidate.trajectory.xy[frames][None] - xy
+        along, across = d[..., 0] * cos + d[..., 1] * sin, -d[..., 0] * sin + d[..., 1] * cos
+        if not np.any((np.abs(along) < half[:, 0:1]) & (np.abs(across) < half[:, 1:2])):
+            kept.append(candidate)
+    return kept

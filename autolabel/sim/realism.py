@@ -59,6 +59,14 @@ class RealismStats:
     def box_count(self, category: str, band: tuple[float, float]) -> int:
         return len(self.counts(category, band))
 
+    def median_points_at(self, category: str, band: tuple[float, float], reference_m: float) -> float | None:
+        """Median points per box in ``band``, each count first brought to ``reference_m`` by the
+        solid-angle law (points ~ 1 / distance^2): compares samples spread differently over a band."""
+        counts = self.counts(category, band)
+        if not len(counts):
+            return None
+        return float(np.median(counts * (self.distances(category, band) / reference_m) ** 2))
+
     @property
     def median_sweep_points(self) -> float:
         return float(np.median(self.sweep_points))
@@ -92,14 +100,6 @@ def measure_realism(sequences: Iterable[LabelledSequence], frames: Iterable[int]
                 if distance < max_distance_m:
                     stats.box_points.setdefault(track.category, []).append((distance, count_points_in_box(xyz, box)))
     return stats
-
-
-def distance_band(distance_m: float) -> tuple[float, float] | None:
-    """The DISTANCE_BANDS_M band holding ``distance_m``, or None."""
-    for band in DISTANCE_BANDS_M:
-        if band[0] <= distance_m < band[1]:
-            return band
-    return None
 
 
 def count_points_in_box(xyz: np.ndarray, box: np.ndarray) -> int:

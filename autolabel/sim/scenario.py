@@ -22,7 +22,7 @@ from autolabel.sim.layout import Path2D, StreetLayout, Terrain
 from autolabel.sim.mesh import Mesh, merge_meshes
 from autolabel.sim.motion import Trajectory, sample_ego_speed
 from autolabel.sim.pedestrians import place_pedestrians
-from autolabel.sim.population import EGO_LENGTH_M, ScenePlan, place_lane_traffic, place_parked
+from autolabel.sim.population import EGO_LENGTH_M, Placed, ScenePlan, clear_of, place_lane_traffic, place_parked
 from autolabel.sim.traffic import StopLine
 from autolabel.sim.world import build_world, random_openings
 
@@ -98,8 +98,13 @@ def build_scenario(config: SimConfig, seed: int) -> Scenario:
     plan = ScenePlan(n, dt, start, cruise, reach, stop_lines, tuple(zebras), junction)
     world_mesh = build_world(layout, (start - 160.0, start + travel + 200.0), world, world_rng)
     ego, moving = place_lane_traffic(layout, plan, config, traffic_rng)
-    vehicles = moving + place_parked(layout, plan, config, parked_rng)
-    placed = vehicles + place_pedestrians(layout, plan, config, walker_rng, vehicles=vehicles)
+    # Cyclists and people never share space with a vehicle (the ego included): those who would,
+    # for instance where a car turns across the cycle lane into a side street, are left out.
+    ego_box = Placed("Car", (1.8, EGO_LENGTH_M, 1.5), 0, ego, parked=False)
+    vehicles = [m for m in moving if m.category != "Cyclist"] + place_parked(layout, plan, config, parked_rng)
+    cyclists = clear_of([m for m in moving if m.category == "Cyclist"], [*vehicles, ego_box], n, 1.0)
+    people = place_pedestrians(layout, plan, config, walker_rng, vehicles=[*vehicles, *cyclists, ego_box])
+    placed = vehicles + cyclists + people
     poses = sensor_poses(layout, ego, config.sensor.mount_height_m)
     actors = []
     for p in placed:

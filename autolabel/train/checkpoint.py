@@ -11,6 +11,7 @@ no pickled classes):
     data                   sequences, categories, pair ids and their fingerprint
     metrics, history       the last epoch's numbers and one row per epoch (the CSV log)
     optimizer_state, scheduler_state, scaler_state   for resuming (None when absent)
+    provenance             free-form lineage (plain containers), e.g. SEMIM's parent model and round
     created_at, torch_version
 
 Files are written to a temporary name beside the target and renamed into place, so a reader
@@ -71,6 +72,7 @@ class CheckpointMeta:
     optimizer_state: dict[str, Any] | None = None
     scheduler_state: dict[str, Any] | None = None
     scaler_state: dict[str, Any] | None = None
+    provenance: dict[str, Any] = field(default_factory=dict)
     created_at: str = ""
     torch_version: str = ""
 
@@ -104,8 +106,13 @@ def save_checkpoint(
     optimizer: torch.optim.Optimizer | None = None,
     scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
     scaler: torch.amp.GradScaler | None = None,
+    provenance: Mapping[str, Any] | None = None,
 ) -> Path:
-    """Write the checkpoint atomically (temporary file, fsync, rename); returns ``path``."""
+    """Write the checkpoint atomically (temporary file, fsync, rename); returns ``path``.
+
+    provenance: where the model comes from beyond its data (plain str / number / list / dict
+    values only, which ``weights_only`` loading accepts), read back as ``CheckpointMeta.provenance``.
+    """
     path = Path(path)
     state = {
         "format": CHECKPOINT_FORMAT,
@@ -125,6 +132,7 @@ def save_checkpoint(
         "optimizer_state": optimizer.state_dict() if optimizer is not None else None,
         "scheduler_state": scheduler.state_dict() if scheduler is not None else None,
         "scaler_state": scaler.state_dict() if scaler is not None and scaler.is_enabled() else None,
+        "provenance": dict(provenance or {}),
         "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
         "torch_version": str(torch.__version__),
     }
@@ -177,6 +185,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> Loa
         optimizer_state=state.get("optimizer_state"),
         scheduler_state=state.get("scheduler_state"),
         scaler_state=state.get("scaler_state"),
+        provenance=dict(state.get("provenance") or {}),
         created_at=str(state.get("created_at", "")),
         torch_version=str(state.get("torch_version", "")),
     )

@@ -80,8 +80,11 @@ class PairDataset(torch.utils.data.Dataset):
         gt_prev, gt_cur = track.box_at(spec.prev_frame), track.box_at(spec.cur_frame)
         if gt_prev is None or gt_cur is None:
             raise KeyError(f"{spec.pair_id}: the track has no box in one of the frames")
-        prev_points = labelled.sequence.frames[spec.prev_frame].points
-        cur_points = labelled.sequence.frames[spec.cur_frame].points
+        # Augmentation moves the boxes by well under AUGMENT_SLACK_M; cropping both sweeps around the
+        # two ground-truth boxes first lets it work on a few thousand points instead of a whole sweep.
+        pre_margin = self.search.margin + float(np.linalg.norm(gt_cur[:2] - gt_prev[:2])) + AUGMENT_SLACK_M
+        prev_points = crop_to_reach(labelled.sequence.frames[spec.prev_frame].points, gt_prev, pre_margin)
+        cur_points = crop_to_reach(labelled.sequence.frames[spec.cur_frame].points, gt_prev, pre_margin)
         rng = np.random.default_rng([self.seed, self.epoch, index])
         if self.augment is None:
             pair = AugmentedPair(prev_points, cur_points, gt_prev.copy(), gt_cur.copy(), gt_prev.copy())
@@ -98,6 +101,10 @@ class PairDataset(torch.utils.data.Dataset):
             seed=int(rng.integers(0, 2**31 - 1)),
             pair_id=spec.pair_id,
         )
+
+
+AUGMENT_SLACK_M = 1.0
+"""How far augmentation may move a box or its points (0.3 m shifts, 10 degree turns), with room to spare."""
 
 
 def crop_to_reach(points: np.ndarray, box: np.ndarray, margin: float) -> np.ndarray:

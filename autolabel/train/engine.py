@@ -18,7 +18,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from autolabel.data.types import LabelledSequence
+from autolabel.data.types import LabelledSequence, Track
 from autolabel.errors import InputError
 from autolabel.metrics import OPEReport, aggregate, evaluate_predicted_track
 from autolabel.model.inputs import ModelInputs, TrackerOutput, TrainingTargets
@@ -53,7 +53,7 @@ class EpochStats:
         return self.samples / self.seconds if self.seconds > 0 else 0.0
 
 
-def _float32_output(output: TrackerOutput) -> TrackerOutput:
+def float32_output(output: TrackerOutput) -> TrackerOutput:
     """The loss is computed in float32 whatever the autocast dtype of the network was."""
     values = {f.name: getattr(output, f.name) for f in fields(output)}
     return TrackerOutput(**{k: v.float() if isinstance(v, torch.Tensor) else v for k, v in values.items()})
@@ -94,7 +94,7 @@ def train_one_epoch(
         inputs, targets = inputs.to(device), targets.to(device)
         with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
             output = model(inputs)
-        terms = criterion(_float32_output(output), targets, inputs.valid)
+        terms = criterion(float32_output(output), targets, inputs.valid)
         loss = terms["loss"]
         if not torch.isfinite(loss):
             values = {name: float(value.detach()) for name, value in terms.items()}
@@ -182,6 +182,13 @@ def evaluate_tracker(
     """Track every ground-truth track of ``sequences`` with ``tracker``; OPE against the ground truth."""
     requests = tracking_requests(sequences, categories)
     predicted = track(requests, tracker, tracking_config or TrackingConfig(), progress=progress)
+    return score_predictions(sequences, requests, predicted)
+
+
+def score_predictions(
+    sequences: Sequence[LabelledSequence], requests: Sequence[TrackRequest], predicted: Sequence[Track]
+) -> OPEReport:
+    """OPE of ``predicted`` (one Track per request, as ``track`` returns them) against the ground truth."""
     truth = {
         (id(labelled.sequence), t.track_id): (labelled.sequence.name, t)
         for labelled in sequences

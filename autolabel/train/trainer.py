@@ -80,7 +80,7 @@ def resolve_categories(category: str | Sequence[str]) -> tuple[str, ...]:
 
 
 @contextlib.contextmanager
-def _determinism(enabled: bool) -> Iterator[None]:
+def deterministic_mode(enabled: bool) -> Iterator[None]:
     """Deterministic kernels while training (warn-only where torch has none); restores the old mode."""
     previous = (
         torch.are_deterministic_algorithms_enabled(),
@@ -97,7 +97,7 @@ def _determinism(enabled: bool) -> Iterator[None]:
         torch.backends.cudnn.benchmark, torch.backends.cudnn.deterministic = cudnn
 
 
-def _amp_dtype(config: TrainConfig, device: torch.device) -> torch.dtype | None:
+def autocast_dtype(config: TrainConfig, device: torch.device) -> torch.dtype | None:
     """Autocast dtype on CUDA (bfloat16 falls back to float16 on GPUs without it); None on CPU."""
     if device.type != "cuda" or not config.amp:
         return None
@@ -129,7 +129,7 @@ def write_log(path: Path, history: Sequence[dict[str, float]]) -> None:
         temporary.unlink(missing_ok=True)
 
 
-def _make_loader(dataset: PairDataset, collator: PairCollator, config: TrainConfig, context: DistributedContext):
+def make_loader(dataset: PairDataset, collator: PairCollator, config: TrainConfig, context: DistributedContext):
     sampler = make_sampler(dataset, context, config.seed)
     batch = per_rank_batch_size(config.batch_size, context)
     if len(sampler) < 2:
@@ -189,7 +189,7 @@ def _build_run(
     model = build_model(model_config).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, config.lr_decay_epochs, config.lr_decay_rate)
-    scaler = torch.amp.GradScaler(device.type, enabled=_amp_dtype(config, device) == torch.float16)
+    scaler = torch.amp.GradScaler(device.type, enabled=autocast_dtype(config, device) == torch.float16)
     run = _Run(model, model_config, config, data, optimizer, scheduler, scaler, [])
     return run, build_criterion(model_config).to(device)
 
@@ -228,13 +228,13 @@ def train(
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     try:
-        with _determinism(config.deterministic):
+        with deterministic_mode(config.deterministic):
             specs = build_pair_specs(data_sequences, config.pairs)
             augment = config.augment if config.use_augmentation else None
             dataset = PairDataset(
                 data_sequences, specs, augment, config.search, config.seed, config.pairs.min_prev_points
             )
-            loader, sampler = _make_loader(dataset, PairCollator(config.search), config, context)
+            loader, sampler = make_loader(dataset, PairCollator(config.search), config, context)
             run, criterion = _build_run(model_config, config, TrainingData.from_specs(specs, categories), device)
             start_epoch = run.resume(Path(resume)) if resume is not None else 1
             # A zero loss weight leaves parameters without gradients, which DDP must be told about.
@@ -248,7 +248,7 @@ def train(
                 dataset.set_epoch(epoch)
                 stats = train_one_epoch(
                     network, criterion, loader, run.optimizer, device, run.scaler, epoch, show,
-                    amp_dtype=_amp_dtype(config, device), grad_clip_norm=config.grad_clip_norm,
+                    amp_dtype=autocast_dtype(config, device), grad_clip_norm=config.grad_clip_norm,
                     max_steps=config.max_steps_per_epoch, context=context,
                 )  # fmt: skip
                 run.scheduler.step()

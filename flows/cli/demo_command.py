@@ -27,7 +27,7 @@ from autolabel.network_tracker import NetworkTracker
 from autolabel.sim.simulate import simulate_dataset
 from autolabel.tracking import TrackingConfig, track
 from autolabel.train.config import train_preset
-from autolabel.train.engine import evaluate_tracker, tracking_requests
+from autolabel.train.engine import evaluate_tracker, score_predictions, tracking_requests
 from autolabel.train.trainer import train
 from storage.connection import connect
 from storage.ingest import ingest_kitti
@@ -43,7 +43,8 @@ class DemoConfig:
 
     train_sequences: int = 3
     frames: int = 60
-    epochs: int = 6
+    epochs: int = 8
+    steps_per_epoch: int = 60
     seed: int = 0
 
 
@@ -57,10 +58,11 @@ def demo(
     train_sequences: int = typer.Option(DemoConfig.train_sequences, min=1, help="Simulated training sequences."),
     frames: int = typer.Option(DemoConfig.frames, min=5, help="Sweeps per simulated sequence."),
     epochs: int = typer.Option(DemoConfig.epochs, min=1, help="Training epochs (cpu preset)."),
+    steps_per_epoch: int = typer.Option(DemoConfig.steps_per_epoch, min=1, help="Optimiser steps per epoch."),
     seed: int = typer.Option(DemoConfig.seed, help="Seed of the simulation and the training."),
 ) -> None:
     """Simulate, ingest, train M²-Track (cpu preset), track a held-out sequence, evaluate, store."""
-    config = DemoConfig(train_sequences, frames, epochs, seed)
+    config = DemoConfig(train_sequences, frames, epochs, steps_per_epoch, seed)
     started = time.perf_counter()
     kitti_root = root / "kitti"
     names = simulate_step(kitti_root, config)
@@ -74,7 +76,9 @@ def demo(
     checkpoint = root / "models" / "m2track-cpu.ckpt"
     result = train(
         labelled, "all", model_preset("cpu"),
-        replace(train_preset("cpu"), epochs=config.epochs, seed=config.seed), checkpoint,
+        replace(train_preset("cpu"), epochs=config.epochs, lr_decay_epochs=max(1, config.epochs * 2 // 3),
+                max_steps_per_epoch=config.steps_per_epoch, seed=config.seed),
+        checkpoint,
     )  # fmt: skip
     search = replace(train_preset("cpu").search, n_prev=result.model.config.points_per_frame,
                      n_cur=result.model.config.points_per_frame)  # fmt: skip
@@ -83,14 +87,15 @@ def demo(
     reports = {
         "zero motion": evaluate_tracker(ZeroMotionTracker(), [test]),
         "ICP": evaluate_tracker(IcpTracker(), [test]),
-        "M²-Track (cpu)": evaluate_tracker(m2track, [test], progress=True),
     }
+    requests = tracking_requests([test])
+    predicted = track(requests, m2track, TrackingConfig(), progress=True)
+    reports["M²-Track (cpu)"] = score_predictions([test], requests, predicted)
     typer.echo(f"\nOne Pass Evaluation on held-out sequence {test_name} ({DATASET}):")
     typer.echo(format_comparison(reports))
     plot = plot_curves(reports["M²-Track (cpu)"], root / "m2track-curves.png")
 
     run_id = f"demo-{config.seed}"
-    predicted = track(tracking_requests([test]), m2track, TrackingConfig(), progress=False)
     write_tracks(store, DATASET, test_name, predicted, run_id, source="auto", model_id=checkpoint.stem)
     stored = read_tracks(connect(store), DATASET, test_name, source="auto", run_id=run_id)
     typer.echo(

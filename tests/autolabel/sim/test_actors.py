@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autolabel.data.types import CATEGORIES
-from autolabel.sim.actors import ANIMATION_PHASES, SIZE_STATISTICS_HWL, make_actor, sample_size
+from autolabel.sim.actors import ANIMATION_PHASES, BOX_SLACK_M, SIZE_STATISTICS_HWL, make_actor, sample_size
 from autolabel.sim.materials import Material
 
 
@@ -20,8 +20,9 @@ def test_every_mesh_lies_inside_its_box(category: str, seed: int, scale: float) 
     model = make_actor(category, (w, length, h), rng)
     for mesh in model.meshes:
         v = mesh.vertices
-        assert np.all(np.abs(v[:, 0]) <= length / 2 + 1e-4)
-        assert np.all(np.abs(v[:, 1]) <= w / 2 + 1e-4)
+        # Inside the box, with BOX_SLACK_M to spare on every side.
+        assert np.all(np.abs(v[:, 0]) <= length / 2 - BOX_SLACK_M + 1e-4)
+        assert np.all(np.abs(v[:, 1]) <= w / 2 - BOX_SLACK_M + 1e-4)
         assert v[:, 2].min() >= -1e-4 and v[:, 2].max() <= h + 1e-4
         assert len(mesh.material) == len(mesh.albedo) == mesh.n_triangles
         assert np.all((mesh.albedo >= 0) & (mesh.albedo <= 1))
@@ -34,7 +35,7 @@ def test_meshes_fill_their_box(category: str) -> None:
     # Over a whole gait cycle (a pedestrian's stride spans the box's length only mid-step).
     extent = np.ptp(np.concatenate([m.vertices for m in model.meshes]), axis=0)
     assert extent[2] == pytest.approx(h, rel=0.05)  # stands on the ground, reaches the top
-    fill = {"Car": 0.95, "Van": 0.95, "Pedestrian": 0.75, "Cyclist": 0.9}[category]
+    fill = {"Car": 0.94, "Van": 0.94, "Pedestrian": 0.7, "Cyclist": 0.88}[category]
     assert extent[0] >= fill * length
     assert extent[1] >= (0.9 if category in ("Car", "Van") else 0.5) * w
 

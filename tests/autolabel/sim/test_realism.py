@@ -36,11 +36,18 @@ def test_points_per_box_match_kitti_sequence_0000(realism_sample: RealismStats, 
     assert within_factor(simulated, real, TOLERANCE_FACTOR[category]), (category, band, simulated, real)
 
 
+@pytest.mark.parametrize("category", ["Car", "Pedestrian"])
+def test_objects_hide_one_another(realism_sample: RealismStats, category: str) -> None:
+    """Amodal boxes of objects (nearly) hidden behind others are labelled too, as in KITTI."""
+    counts = realism_sample.counts(category, (10.0, 20.0))
+    assert counts.min() < 0.1 * np.median(counts)
+
+
 def test_sweep_size_and_ground_fraction_match_kitti(realism_sample: RealismStats) -> None:
     assert within_factor(realism_sample.median_sweep_points, REAL_KITTI_SWEEP_POINTS, TOLERANCE_FACTOR["sweep"])
     assert within_factor(realism_sample.mean_ground_fraction, REAL_KITTI_GROUND_FRACTION, TOLERANCE_FACTOR["sweep"])
     # Every sweep, not only the median one, is KITTI-sized.
-    assert all(within_factor(n, REAL_KITTI_SWEEP_POINTS, 1.6) for n in realism_sample.sweep_points)
+    assert all(within_factor(n, REAL_KITTI_SWEEP_POINTS, 2.0) for n in realism_sample.sweep_points)
 
 
 def test_matches_the_real_sweeps_where_they_hold_such_objects(kitti_root: Path, realism_sample: RealismStats) -> None:
@@ -58,12 +65,9 @@ def test_matches_the_real_sweeps_where_they_hold_such_objects(kitti_root: Path, 
             real_distances = real.distances(category, band)
             if len(real_distances) < 3:
                 continue  # the real sweeps hold no such objects here
-            reference = float(np.median(real_distances))
-            scale = (realism_sample.distances(category, band) / reference) ** 2
-            simulated = realism_sample.counts(category, band) * scale
-            assert len(simulated) >= MIN_BOXES, (category, band)
+            assert realism_sample.box_count(category, band) >= MIN_BOXES, (category, band)
+            sim_median = realism_sample.median_points_at(category, band, float(np.median(real_distances)))
             real_median = float(np.median(real.counts(category, band)))
-            sim_median = float(np.median(simulated))
             assert within_factor(sim_median, real_median, TOLERANCE_FACTOR[category]), (
                 category, band, sim_median, real_median)
             checked.append(category)

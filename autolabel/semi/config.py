@@ -1,0 +1,122 @@
+"""Configuration of a SEMIM run (M²-Track Sec. 4); defaults are the paper's (Sec. 5.4 details).
+
+``SemimConfig()`` is the paper's recipe: pre-train 60 epochs on the labelled data, pseudo-label
+the unlabelled data with the last model, then train a new model from scratch for another 60
+epochs on both, with lambda = alpha = 0.1, delete-cut-paste with p = 0.5 and gamma = 1.25 and
+gradient norms clipped at 1. ``semim_preset("cpu")`` fits a 2-core CPU, ``semim_preset("tiny")``
+runs in seconds (tests). Build one from a mapping with
+``autolabel.config.config_from_dict(SemimConfig, values)``: unknown keys raise ConfigError.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+from autolabel.data.types import CATEGORIES
+from autolabel.errors import ConfigError
+from autolabel.model.config import ModelConfig, model_preset
+from autolabel.semi.delete_cut_paste import MotionAugmentConfig
+from autolabel.tracking import TrackingConfig
+from autolabel.train.config import TrainConfig, train_preset
+
+SemimMode = Literal["semi", "uda", "offline"]
+SEMIM_MODES: tuple[str, ...] = ("semi", "uda", "offline")
+SEMIM_PRESETS: tuple[str, ...] = ("paper", "cpu", "tiny")
+
+
+@dataclass(frozen=True)
+class SemimConfig:
+    """One SEMIM run: its two training stages and the pseudo-labelling between them.
+
+    mode: "semi" (labelled and unlabelled sequences of one domain), "uda" (labelled source
+        domain, unlabelled target domain; the same pipeline, recorded as such), "offline"
+        (the unlabelled sequences are what gets labelled: after mixed training the final model
+        labels them again, and those labels are the result, Sec. 5.3 "offline auto-labeling").
+    categories: the object categories trained on and pseudo-labelled; ("all",) = every one.
+    pretrain_epochs / mixed_epochs: epochs of each stage (they replace ``train.epochs``).
+    unlabelled_weight: lambda of eq. (loss_forward), the loss weight of a pseudo-labelled pair.
+    cycle_weight: alpha of eq. (loss_total), the weight of the mean cycle-consistent loss.
+    motion_augment: the pseudo-label-based motion augmentation (delete-cut-paste, Alg. 1):
+        its probability p and its deletion scale gamma.
+    gt_motion_augment: also apply delete-cut-paste to labelled pairs, with their ground truth
+        as destination boxes and another track as source (the GT-based variant, Sec. 5.4.4).
+    labelled_cycle: also add the cycle loss of labelled pairs (Sec. 5.4.4); off in SEMIM,
+        where only unlabelled pairs that delete-cut-paste left alone enter the cycle loss.
+    grad_clip_norm: the mixed stage clips the global gradient norm at this value (paper: 1,
+        against exploding gradients of the cycle); None: no clipping. The pre-training stage
+        keeps ``train.grad_clip_norm``.
+    cycle_reach_m: points of a cycle sample are kept this much farther out than the search
+        region, so that the backward search region around the forward box is complete as long
+        as the forward box lies within that distance of the reference box.
+    model / train: the network and the optimisation of both stages (epochs and, for the mixed
+        stage, gradient clipping replaced as said above).
+    tracking: the tracking loop that produces the pseudo labels.
+    """
+
+    mode: SemimMode = "semi"
+    categories: tuple[str, ...] = ("Car",)
+    pretrain_epochs: int = 60
+    mixed_epochs: int = 60
+    unlabelled_weight: float = 0.1
+    cycle_weight: float = 0.1
+    motion_augment: MotionAugmentConfig = field(default_factory=MotionAugmentConfig)
+    gt_motion_augment: bool = False
+    labelled_cycle: bool = False
+    grad_clip_norm: float | None = 1.0
+    cycle_reach_m: float = 2.0
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+
+    def __post_init__(self) -> None:
+        if self.mode not in SEMIM_MODES:
+            raise ConfigError(f"SemimConfig.mode: expected one of {SEMIM_MODES}, got {self.mode!r}")
+        names = tuple(self.categories)
+        if names != ("all",) and (not names or any(name not in CATEGORIES for name in names)):
+            raise ConfigError(
+                f"SemimConfig.categories: expected some of {CATEGORIES} or ('all',), got {self.categories!r}"
+            )
+        for name in ("pretrain_epochs", "mixed_epochs"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ConfigError(f"SemimConfig.{name} must be an integer >= 1, got {value!r}")
+        for name in ("unlabelled_weight", "cycle_weight", "cycle_reach_m"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"SemimConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
+            raise ConfigError(f"SemimConfig.grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
+
+    def pretrain_config(self) -> TrainConfig:
+        """The TrainConfig of the pre-training stage: ``train`` for ``pretrain_epochs``."""
+        return replace(self.train, epochs=self.pretrain_epochs)
+
+    def mixed_config(self) -> TrainConfig:
+        """The TrainConfig of the mixed stage: ``train`` for ``mixed_epochs``, clipped gradients."""
+        return replace(self.train, epochs=self.mixed_epochs, grad_clip_norm=self.grad_clip_norm)
+
+
+def semim_preset(name: str, kind: Literal["m2track", "mvanilla"] = "m2track") -> SemimConfig:
+    """The named preset.
+
+    "paper": ``SemimConfig()`` with the paper's network and training (a GPU).
+    "cpu": the cpu model and training presets (``model_preset("cpu")``, ``train_preset("cpu")``)
+        and 30 epochs per stage, as the cpu training preset.
+    "tiny": for tests, seconds per stage: the cpu network on 64 points per frame, batches of 8,
+        two steps per epoch, one epoch per stage, one thread.
+    """
+    if name == "paper":
+        return SemimConfig(model=model_preset("paper", kind))
+    if name == "cpu":
+        return SemimConfig(
+            pretrain_epochs=30, mixed_epochs=30, model=model_preset("cpu", kind), train=train_preset("cpu")
+        )
+    if name == "tiny":
+        train = replace(train_preset("cpu"), batch_size=8, max_steps_per_epoch=2, threads=1, epochs=1)
+        return SemimConfig(
+            pretrain_epochs=1,
+            mixed_epochs=1,
+            model=replace(model_preset("cpu", kind), points_per_frame=64),
+            train=train,
+        )
+    raise ConfigError(f"unknown SEMIM preset {name!r}; valid presets: {list(SEMIM_PRESETS)}")

@@ -1,0 +1,154 @@
+"""The ``auto_label_kitti`` flow: label one sequence of a KITTI-layout root from a label file.
+
+    auto_label_kitti(data="kitti/training", sequence="0000", init="first_boxes.txt", out="pred",
+                     model_id="R.mixed", keyframes=10)
+
+1. The sequence is ingested into the store as dataset ``kitti-SEQ-<content hash>`` (the same
+   content is ingested once, whatever the run), and the tracks of ``init`` (KITTI label_02
+   lines) are stored as the human-reviewed tracks of run ``<run id>.init``.
+2. Without ``adapt``: ``auto_label`` follows them with the model (``model_id`` or
+   ``checkpoint``): from each first box over its labelled span (``to_end``: to the last frame),
+   or, with keyframes K, keeping every K-th labelled box and the last and filling between.
+3. With ``adapt``: ``semim`` in offline mode first, the sequence as the unlabelled set (only the
+   first box of each init track, followed to the sequence's end) and ``labelled`` (a stored
+   dataset) or a simulated dataset as the labelled set, starting from model ``model_id`` when
+   given; its final model then labels the sequence as in 2.
+4. The labels are written to OUT/SEQ.txt (label_02 lines with a score column, atomically).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from prefect import flow, task
+
+from autolabel.data.kitti import read_calib, read_labels, write_labels
+from autolabel.errors import InputError
+from autolabel.sim.simulate import simulate_dataset
+from flows.auto_label import auto_label
+from flows.io_retries import IO_RETRIES
+from flows.run_records import begin_run, child_run_id
+from flows.semim import semim
+from flows.tasks_store import read_init_tracks, run_metrics
+from flows.tasks_train import Preset
+from storage.ingest import ingest_kitti, kitti_fingerprint
+from storage.layout import Store
+from storage.tracks import write_tracks
+
+SIMULATION_DONE = ".complete"
+
+
+@dataclass(frozen=True)
+class KittiLabels:
+    """A KITTI labelling run: the stored dataset, the run holding the labels, the file written."""
+
+    run_id: str
+    dataset: str
+    label_run_id: str
+    model_id: str | None
+    path: Path
+    metrics: dict[str, float]
+
+
+def kitti_dataset_name(root: Path, sequence: str) -> str:
+    """The store dataset of a KITTI sequence: named by its content, so the same data is one dataset."""
+    return f"kitti-{sequence}-{kitti_fingerprint(root, sequence).removeprefix('kitti:')[:12]}"
+
+
+@task(**IO_RETRIES)
+def ingest_kitti_sequence(store: Store, root: Path, sequence: str, dataset: str) -> str:
+    """Ingest ``sequence`` of ``root`` as ``dataset`` (nothing is added when it is there); -> its summary."""
+    return ingest_kitti(store, root, dataset, sequences=[sequence], progress=False).describe()
+
+
+@task(**IO_RETRIES)
+def store_init_labels(store: Store, dataset: str, root: Path, sequence: str, init: Path, run_id: str) -> int:
+    """Store the tracks of label file ``init`` as run ``run_id``'s human-reviewed tracks; -> their count."""
+    tracks = read_labels(init, read_calib(root / "calib" / f"{sequence}.txt"))
+    if not tracks:
+        raise InputError(init, "no labelled box to start a track from")
+    try:
+        write_tracks(store, dataset, sequence, tracks, run_id, source="human_reviewed")
+    except ValueError as error:
+        raise InputError(init, str(error)) from error
+    return len(tracks)
+
+
+@task(**IO_RETRIES)
+def simulated_dataset(store: Store, work_dir: Path, sequences: int, frames: int, seed: int) -> str:
+    """A simulated labelled dataset (written and ingested once per size and seed); -> its name."""
+    name = f"sim-s{seed}-{sequences}x{frames}"
+    root = work_dir / name
+    if not (root / SIMULATION_DONE).is_file():
+        simulate_dataset(root, sequences, frames, seed)  # deterministic: an interrupted one is rewritten
+        (root / SIMULATION_DONE).touch()
+    ingest_kitti(store, root, name, progress=False)
+    return name
+
+
+@task(**IO_RETRIES)
+def export_labels(store: Store, dataset: str, sequence: str, run_id: str, calib: Path, out: Path) -> Path:
+    """Write run ``run_id``'s tracks of the sequence to OUT/SEQ.txt as KITTI labels; -> the file."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{sequence}.txt"
+    write_labels(path, read_init_tracks.fn(store, dataset, sequence, run_id), read_calib(calib))
+    return path
+
+
+@flow(name="auto_label_kitti")
+def auto_label_kitti(
+    data: str,
+    sequence: str,
+    init: str,
+    out: str,
+    adapt: bool = False,
+    keyframes: int | None = None,
+    to_end: bool = False,
+    model_id: str | None = None,
+    checkpoint: str | None = None,
+    labelled: str | None = None,
+    preset: Preset = "cpu",
+    config: dict[str, Any] | None = None,
+    sim_sequences: int = 3,
+    sim_frames: int = 60,
+    seed: int = 0,
+    run_id: str | None = None,
+    store_root: str | None = None,
+) -> KittiLabels:
+    """Label sequence ``sequence`` of KITTI root ``data`` from label file ``init`` into ``out``/SEQ.txt."""
+    root, init_path = Path(data), Path(init)
+    if not (root / "velodyne" / sequence).is_dir():
+        raise InputError(root / "velodyne" / sequence, "no sweeps for this sequence")
+    if not init_path.is_file():
+        raise InputError(init_path, "no such label file")
+    if adapt and checkpoint is not None:
+        raise InputError(None, "--adapt starts from a registered model (--model), not a checkpoint file")
+    if not adapt and (model_id is None) == (checkpoint is None):
+        raise InputError(None, "give exactly one of a registered model (--model) or --checkpoint, or --adapt")
+    run = begin_run("auto_label_kitti", run_id, store_root)
+    store_root = str(run.store.root)
+    dataset = kitti_dataset_name(root, sequence)
+    init_run, semim_run = child_run_id(run.run_id, "init"), child_run_id(run.run_id, "semim")
+    # semim's steps are named after its run id (flows.semim): its final model and labelling run.
+    label_run = child_run_id(semim_run, "label") if adapt else child_run_id(run.run_id, "label")
+    final_model = child_run_id(semim_run, "mixed") if adapt else model_id
+    if not run.completed:
+        with run.recording():
+            ingest_kitti_sequence(run.store, root, sequence, dataset)
+            store_init_labels(run.store, dataset, root, sequence, init_path, init_run)
+            if adapt:
+                work_dir = run.settings.work_dir
+                source = labelled or simulated_dataset(run.store, work_dir, sim_sequences, sim_frames, seed)
+                semim(source, dataset, preset, {**(config or {}), "mode": "offline"},
+                      unlabelled_sequences=[sequence], init_run_id=init_run, to_end=True,
+                      pretrained_model=model_id, keyframes=keyframes, label_to_end=to_end,
+                      run_id=semim_run, store_root=store_root)  # fmt: skip
+            else:
+                auto_label(dataset, model_id=model_id, checkpoint=checkpoint, sequences=[sequence],
+                           keyframes=keyframes, to_end=to_end, init_run_id=init_run, run_id=label_run,
+                           store_root=store_root)  # fmt: skip
+            export_labels(run.store, dataset, sequence, label_run, root / "calib" / f"{sequence}.txt", Path(out))
+    metrics = run_metrics(run.store, label_run)
+    return KittiLabels(run.run_id, dataset, label_run, final_model, Path(out) / f"{sequence}.txt", metrics)

@@ -1,0 +1,125 @@
+"""Auto-labelling and evaluation compute tasks: a trained tracker follows each object of a sequence.
+
+Without keyframes each object is followed from its first box over its labelled span (to the
+sequence's last frame with ``to_end``), the single-object-tracking protocol. With keyframes K
+the boxes of every K-th labelled frame of each track (counting from its first) and its last
+labelled box are kept exactly and every frame between them is filled by tracking forward and
+backward (autolabel.refine.keyframes.fill_gaps); ``to_end`` then also follows the object from
+its last keyframe to the sequence's end. Boxes: (x, y, z, w, l, h, yaw), LiDAR frame, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from prefect import task
+from prefect.cache_policies import NO_CACHE
+
+from autolabel.data.types import LabelledSequence, Sequence, Track
+from autolabel.errors import InputError
+from autolabel.metrics import aggregate, evaluate_predicted_track, report_to_dict
+from autolabel.network_tracker import NetworkTracker
+from autolabel.refine.keyframes import fill_gaps, keyframe_track
+from autolabel.tracking import Tracker, TrackingConfig, TrackRequest, track
+from autolabel.train.checkpoint import load_checkpoint
+from flows.tasks_store import read_init_tracks
+from storage.frames import read_sequence
+from storage.layout import Store
+
+
+def load_tracker(checkpoint: Path, device: str = "cpu") -> NetworkTracker:
+    """The network of ``checkpoint`` with the search region it was trained on, on ``device``."""
+    loaded = load_checkpoint(checkpoint, device)
+    return NetworkTracker(loaded.model, loaded.search_config, device)
+
+
+def _joined(filled: Track, tail: Track) -> Track:
+    """``filled`` (ending on its last keyframe) followed by ``tail`` (which starts there)."""
+    keyframe = filled.extras.get("keyframe", np.ones(len(filled), dtype=bool))
+    return replace(
+        filled,
+        frames=np.concatenate([filled.frames, tail.frames[1:]]),
+        boxes=np.concatenate([filled.boxes, tail.boxes[1:]]),
+        scores=np.concatenate([filled.scores, tail.scores[1:]]),
+        extras={"keyframe": np.concatenate([keyframe, np.zeros(len(tail) - 1, dtype=bool)])},
+    )
+
+
+def _continue_to_end(sequence: Sequence, filled: list[Track], tracker: Tracker, config: TrackingConfig) -> list[Track]:
+    """Each track followed on from its last box to the sequence's last frame, all in one tracking call."""
+    last = len(sequence) - 1
+    open_ended = [i for i, t in enumerate(filled) if t.frames[-1] < last]
+    requests = [
+        TrackRequest(sequence, t.track_id, t.category, int(t.frames[-1]), t.boxes[-1], last)
+        for t in (filled[i] for i in open_ended)
+    ]
+    tails = track(requests, tracker, config, progress=False) if requests else []
+    joined = list(filled)
+    for i, tail in zip(open_ended, tails, strict=True):
+        joined[i] = _joined(filled[i], tail)
+    return joined
+
+
+def label_sequence(
+    sequence: Sequence,
+    init: list[Track],
+    tracker: Tracker,
+    config: TrackingConfig,
+    keyframes: int | None = None,
+    to_end: bool = False,
+) -> list[Track]:
+    """Auto-label the objects of ``init`` on ``sequence``; one "auto" Track per non-empty init track."""
+    init = [t for t in init if len(t)]
+    if keyframes is None:
+        last = len(sequence) - 1
+        requests = [
+            TrackRequest(sequence, t.track_id, t.category, int(t.frames[0]), t.boxes[0],
+                         last if to_end else int(t.frames[-1]))
+            for t in init
+        ]  # fmt: skip
+        return track(requests, tracker, config, progress=False) if requests else []
+    filled = [
+        fill_gaps(sequence, replace(keyframe_track(t, keyframes), run_id=None, model_id=None), tracker, config)
+        for t in init
+    ]
+    return _continue_to_end(sequence, filled, tracker, config) if to_end else filled
+
+
+@task(cache_policy=NO_CACHE)
+def auto_label_sequence(
+    store: Store,
+    dataset: str,
+    sequence: str,
+    checkpoint: Path,
+    init_run_id: str | None = None,
+    keyframes: int | None = None,
+    to_end: bool = False,
+    ensemble: bool = True,
+    device: str = "cpu",
+) -> list[Track]:
+    """Label one stored sequence from its init tracks (run ``init_run_id``'s, else ground truth)."""
+    init = read_init_tracks.fn(store, dataset, sequence, init_run_id)
+    tracker = load_tracker(checkpoint, device)
+    config = TrackingConfig(ensemble_frames=3 if ensemble else 2)
+    return label_sequence(read_sequence(store, dataset, sequence), init, tracker, config, keyframes, to_end)
+
+
+@task(cache_policy=NO_CACHE)
+def score_predictions(truth: list[LabelledSequence], predicted: dict[str, list[Track]], categories: list[str]) -> dict:
+    """OPE Success / Precision of ``predicted`` (sequence name -> tracks) against ``truth``.
+
+    A ground-truth track without a prediction of the same track id counts as failed on every
+    frame. Returns autolabel.metrics.report_to_dict's summary.
+    """
+    evaluations = []
+    for labelled in truth:
+        name = labelled.sequence.name
+        by_id = {t.track_id: t for t in predicted.get(name, [])}
+        for gt in labelled.tracks:
+            if gt.category in categories and len(gt):
+                evaluations.append(evaluate_predicted_track(gt, by_id.get(gt.track_id), name))
+    if not evaluations:
+        raise InputError(None, f"no ground-truth track of {', '.join(categories)} to score")
+    return report_to_dict(aggregate(evaluations))

@@ -1,0 +1,153 @@
+"""SEMIM's mixed training: the loss with its cycle term, gradient clipping, the run and its checkpoint."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from autolabel.config import config_from_dict
+from autolabel.errors import InputError
+from autolabel.model.build import build_criterion, build_model
+from autolabel.search_region import SearchRegionConfig
+from autolabel.semi.config import SemimConfig, semim_preset
+from autolabel.semi.delete_cut_paste import MotionAugmentConfig
+from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset, pseudo_pair_specs
+from autolabel.semi.mixed_epoch import semim_loss, train_mixed_epoch
+from autolabel.semi.mixed_training import MIXED_LOG_COLUMNS, mixed_train
+from autolabel.train.augment import AugmentConfig
+from autolabel.train.checkpoint import load_checkpoint
+from autolabel.train.pairs import PairConfig, build_pair_specs
+from tests.autolabel.semi.pseudo_scenes import labelled_and_pseudo
+
+TINY = semim_preset("tiny")
+SEARCH = SearchRegionConfig(n_prev=64, n_cur=64)
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return labelled_and_pseudo()
+
+
+@pytest.fixture
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _batches(scenes, count: int, size: int = 8) -> list:
+    """``count`` batches of ``size`` samples mixing labelled, pseudo and augmented pairs."""
+    labelled, pseudo = scenes
+    dataset = MixedPairDataset(
+        [labelled], [pseudo], build_pair_specs([labelled]), pseudo_pair_specs([pseudo], PairConfig(), 0.1),
+        AugmentConfig(), SEARCH, MotionAugmentConfig(probability=0.5),
+    )  # fmt: skip
+    order = np.random.default_rng(0).permutation(len(dataset))
+    collate = MixedCollator(SEARCH)
+    return [collate([dataset[int(i)] for i in order[k * size : (k + 1) * size]]) for k in range(count)]
+
+
+def test_semim_loss_adds_a_differentiable_cycle_term(scenes, one_thread: None) -> None:
+    torch.manual_seed(0)
+    model, criterion = build_model(TINY.model).train(), build_criterion(TINY.model)
+    batch = next(b for b in _batches(scenes, 4) if len(b.cycle_start_points) >= 2)
+    terms = semim_loss(model, criterion, batch, cycle_weight=0.1, search=SEARCH)
+    assert torch.isfinite(terms["loss"]) and terms["cycle"].item() > 0
+    torch.testing.assert_close(terms["loss"], terms["forward"] + 0.1 * terms["cycle"])
+    torch.testing.assert_close(terms["forward"], criterion(model(batch.inputs), batch.targets, batch.inputs.valid)[
+        "loss"], rtol=1e-5, atol=1e-6)  # fmt: skip
+
+    model.zero_grad()
+    terms["cycle"].backward()  # the cycle term alone reaches every stage of the network
+    for stage in ("segmentation", "encoder", "refine_encoder", "refine_head"):
+        grads = [p.grad for name, p in model.named_parameters() if name.startswith(stage + ".")]
+        assert any(g is not None and g.abs().sum() > 0 for g in grads), stage
+
+    no_cycle = semim_loss(model, criterion, batch, cycle_weight=0.0, search=SEARCH)
+    assert "cycle" not in no_cycle and no_cycle["loss"] is no_cycle["forward"]
+
+
+class _RecordingAdam(torch.optim.Adam):
+    """Adam that records the global gradient norm it is asked to step with (after clipping)."""
+
+    def __init__(self, params, **kwargs) -> None:
+        super().__init__(params, **kwargs)
+        self.norms: list[float] = []
+
+    def step(self, closure=None):
+        grads = [p.grad for group in self.param_groups for p in group["params"] if p.grad is not None]
+        self.norms.append(float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))))
+        return super().step(closure)
+
+
+def test_the_gradient_norm_is_clipped(scenes, one_thread: None) -> None:
+    torch.manual_seed(0)
+    model, criterion = build_model(TINY.model), build_criterion(TINY.model)
+    optimizer = _RecordingAdam(model.parameters(), lr=1e-3)
+    scaler = torch.amp.GradScaler("cpu", enabled=False)
+    batches = _batches(scenes, 3)
+    stats = train_mixed_epoch(model, criterion, batches, optimizer, torch.device("cpu"), scaler, 1, False,
+                              cycle_weight=0.1, search=SEARCH, grad_clip_norm=0.5)  # fmt: skip
+    assert stats.steps == 3 and stats.samples == 24
+    assert stats.grad_norm > 0.5  # an untrained network's gradients are larger than that ...
+    assert len(optimizer.norms) == 3 and max(optimizer.norms) <= 0.5 * (1 + 1e-4)  # ... and got clipped
+    assert stats.cycle_samples == sum(len(b.cycle_start_points) for b in batches if len(b.cycle_start_points) >= 2)
+    assert stats.unlabelled_samples == sum(int(b.unlabelled.sum()) for b in batches)
+    assert np.isfinite(stats.losses["cycle"]) and stats.losses["loss"] > stats.losses["forward"]
+
+
+def _config(**overrides) -> SemimConfig:
+    train = replace(TINY.train, batch_size=16, max_steps_per_epoch=2, lr_decay_epochs=1)
+    return replace(TINY, **{"categories": ("all",), "train": train, **overrides})
+
+
+def test_mixed_train_runs_logs_and_writes_a_self_describing_checkpoint(scenes, tmp_path: Path) -> None:
+    labelled, pseudo = scenes
+    config = _config()
+    parent = tmp_path / "parent.pt"
+    parent.write_bytes(b"the pre-trained model")
+    def run(out: Path, workers: int):
+        train = replace(config.mixed_config(), epochs=2, num_workers=workers)
+        return mixed_train([labelled], [pseudo], config.model, train, config, out, parent=parent, progress=False)
+
+    result = run(tmp_path / "a.pt", workers=0)
+    assert len(result.history) == 2 and all(np.isfinite(row["loss"]) for row in result.history)
+    assert all(row["cycle"] > 0 and row["grad_norm"] > 0 for row in result.history)
+    with open(result.log, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert tuple(rows[0]) == MIXED_LOG_COLUMNS and len(rows) == 2
+
+    loaded = load_checkpoint(result.checkpoint)
+    assert loaded.meta.epoch == 2 and loaded.model_config == config.model
+    assert loaded.train_config.grad_clip_norm == 1.0  # the mixed stage clips at 1
+    ids = loaded.meta.data.pair_ids
+    assert sum(i.startswith("lab/") for i in ids) == 27 and sum(i.startswith("pseudo:unl/") for i in ids) == 27
+    provenance = loaded.meta.provenance
+    assert provenance["stage"] == "semim_mixed" and provenance["semim_round"] == 1
+    assert provenance["parent"] == str(parent) and len(provenance["parent_sha256"]) == 64
+    assert provenance["labelled"]["sequences"] == ["lab"] and provenance["pseudo"]["sequences"] == ["unl"]
+    assert config_from_dict(SemimConfig, provenance["semim_config"]) == config
+
+    again = run(tmp_path / "b.pt", workers=1)  # deterministic on the CPU, whatever the loader workers
+    assert [row["loss"] for row in again.history] == [row["loss"] for row in result.history]
+    for name, tensor in result.model.state_dict().items():
+        torch.testing.assert_close(again.model.state_dict()[name], tensor, rtol=0, atol=0, msg=name)
+
+
+def test_mixed_train_needs_pairs_in_both_sets(scenes, tmp_path: Path) -> None:
+    labelled, pseudo = scenes
+    config = _config(categories=("Cyclist",))
+    with pytest.raises(InputError, match="no labelled training pair of Cyclist"):
+        mixed_train([labelled], [pseudo], config.model, config.mixed_config(), config, tmp_path / "m.pt")
+    config = _config()
+    one_frame = [replace(pseudo, tracks=tuple(replace(t, frames=t.frames[:1], boxes=t.boxes[:1], scores=None)
+                                              for t in pseudo.tracks))]  # fmt: skip
+    with pytest.raises(InputError, match="no pseudo-labelled training pair"):
+        mixed_train([labelled], one_frame, config.model, config.mixed_config(), config, tmp_path / "m.pt")
+    assert not (tmp_path / "m.pt").exists()

@@ -1,0 +1,57 @@
+"""SemimConfig: the paper's defaults, the presets, the stage configs and strict construction."""
+
+from __future__ import annotations
+
+import pytest
+
+from autolabel.config import config_from_dict, config_to_dict
+from autolabel.errors import ConfigError
+from autolabel.model.config import model_preset
+from autolabel.semi.config import SemimConfig, semim_preset
+from autolabel.train.config import train_preset
+
+
+def test_defaults_are_the_papers() -> None:
+    config = SemimConfig()
+    assert (config.pretrain_epochs, config.mixed_epochs) == (60, 60)
+    assert (config.unlabelled_weight, config.cycle_weight, config.grad_clip_norm) == (0.1, 0.1, 1.0)
+    assert (config.motion_augment.probability, config.motion_augment.gamma) == (0.5, 1.25)
+    assert config.mode == "semi" and not config.gt_motion_augment and not config.labelled_cycle
+    assert config.model == model_preset("paper") and config.train == train_preset("paper")
+
+
+def test_stage_configs_take_the_stage_epochs_and_only_the_mixed_stage_clips() -> None:
+    config = semim_preset("cpu")
+    assert config.model == model_preset("cpu") and config.train.batch_size == 32
+    pretrain, mixed = config.pretrain_config(), config.mixed_config()
+    assert (pretrain.epochs, mixed.epochs) == (30, 30)
+    assert pretrain.grad_clip_norm is None and mixed.grad_clip_norm == 1.0
+    assert pretrain.lr == mixed.lr == config.train.lr
+
+
+def test_tiny_preset_is_small() -> None:
+    tiny = semim_preset("tiny", kind="mvanilla")
+    assert tiny.model.kind == "mvanilla" and tiny.model.points_per_frame == 64
+    assert tiny.train.max_steps_per_epoch == 2 and tiny.train.threads == 1
+    assert tiny.pretrain_epochs == tiny.mixed_epochs == 1
+
+
+def test_round_trip_and_errors() -> None:
+    config = semim_preset("tiny")
+    assert config_from_dict(SemimConfig, config_to_dict(config)) == config
+    assert config_from_dict(SemimConfig, {"motion_augment": {"probability": 0.3}}).motion_augment.probability == 0.3
+    with pytest.raises(ConfigError, match="unknown key"):
+        config_from_dict(SemimConfig, {"lambda": 0.2})
+    with pytest.raises(ConfigError, match="mode"):
+        SemimConfig(mode="online")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="categories"):
+        SemimConfig(categories=("Truck",))
+    with pytest.raises(ConfigError, match="mixed_epochs"):
+        SemimConfig(mixed_epochs=0)
+    with pytest.raises(ConfigError, match="cycle_weight"):
+        SemimConfig(cycle_weight=-0.1)
+    with pytest.raises(ConfigError, match="grad_clip_norm"):
+        SemimConfig(grad_clip_norm=0.0)
+    with pytest.raises(ConfigError, match="unknown SEMIM preset"):
+        semim_preset("gpu")
+    assert SemimConfig(categories=("all",), grad_clip_norm=None).grad_clip_norm is None

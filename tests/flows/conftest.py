@@ -1,0 +1,69 @@
+"""Fixtures of the flow tests: one Prefect test harness for the whole session, small simulated data.
+
+The harness (a temporary Prefect server and database) starts once, on first use, and takes
+several seconds; every flow test and CLI test that runs a flow shares it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from prefect.testing.utilities import prefect_test_harness
+
+from autolabel.model.build import build_model
+from autolabel.semi.config import semim_preset
+from autolabel.sim.simulate import simulate_dataset
+from autolabel.train.checkpoint import TrainingData, save_checkpoint
+from storage.ingest import ingest_kitti
+from storage.layout import Store, open_store
+from storage.models import model_checkpoint_path, register_model
+
+LABELLED, UNLABELLED = "lab", "unl"
+
+
+@pytest.fixture(scope="session")
+def prefect_harness() -> Iterator[None]:
+    """Flows run against a temporary Prefect server; training runs without progress bars."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("AUTOLABEL_PROGRESS", "false")
+        patch.setenv("PREFECT_SERVER_ANALYTICS_ENABLED", "false")  # no telemetry attempts offline
+        with prefect_test_harness(server_startup_timeout=60):
+            yield
+
+
+@pytest.fixture(scope="session")
+def sim_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A KITTI-layout root of two simulated sequences (0000, 0001) of 12 sweeps, seed 0."""
+    root = tmp_path_factory.mktemp("sim") / "kitti"
+    simulate_dataset(root, 2, 12, seed=0)
+    return root
+
+
+def make_flow_store(folder: Path, sim_root: Path) -> Store:
+    """A store with dataset "lab" (simulated sequence 0000) and "unl" (0001), both with ground truth."""
+    store = open_store(folder / "store")
+    ingest_kitti(store, sim_root, LABELLED, sequences=["0000"], progress=False)
+    ingest_kitti(store, sim_root, UNLABELLED, sequences=["0001"], progress=False)
+    return store
+
+
+def register_untrained_model(store: Store, model_id: str) -> Path:
+    """Register an untrained tiny-preset network (64 points per frame) as ``model_id``; -> its checkpoint."""
+    config = semim_preset("tiny")
+    checkpoint = save_checkpoint(
+        model_checkpoint_path(store, model_id), build_model(config.model), config.model, config.train,
+        epoch=0, data=TrainingData((), (), (), ""),
+    )  # fmt: skip
+    register_model(store, model_id, checkpoint, {"preset": "tiny"}, datasets=[LABELLED])
+    return checkpoint
+
+
+def store_listing(store: Store) -> dict[str, tuple[int, int]]:
+    """Every file of the store: relative path -> (size, mtime in ns); equal listings = nothing written."""
+    return {
+        str(path.relative_to(store.root)): (path.stat().st_size, path.stat().st_mtime_ns)
+        for path in sorted(store.root.rglob("*"))
+        if path.is_file()
+    }

@@ -1,0 +1,123 @@
+"""`autolabel semim` and `autolabel auto-label` through the real typer app, under Prefect's harness."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import flows.cli
+from autolabel.data.kitti import read_calib, read_labels
+from flows.cli import semim_commands
+from storage.connection import connect
+from storage.datasets import list_datasets
+from storage.layout import Store
+from storage.models import get_model
+from storage.runs import read_run
+from storage.tracks import read_tracks
+from tests.flows.conftest import LABELLED, UNLABELLED, make_flow_store
+
+
+@pytest.fixture(scope="module")
+def store(prefect_harness: None, sim_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Store:
+    return make_flow_store(tmp_path_factory.mktemp("cli"), sim_root)
+
+
+@pytest.fixture(scope="module")
+def cli(store: Store):
+    """Run the CLI (with `semim` / `auto-label`) on ``args`` with --store; -> (exit code, stdout, stderr)."""
+    # Load Prefect (the commands import it lazily) before the first invoke: it binds its console
+    # log handler to the stderr of the moment, which must not be a CliRunner stream closed after.
+    import prefect.main  # noqa: F401
+
+    app = flows.cli.build_app()
+    if not any(command.name == "semim" for command in app.registered_commands):
+        semim_commands.register(app)
+    runner = CliRunner()
+
+    def run(*args: str | Path) -> tuple[int, str, str]:
+        result = runner.invoke(app, [*map(str, args), "--store", str(store.root)])
+        if result.exception is not None and not isinstance(result.exception, SystemExit):
+            raise result.exception
+        return result.exit_code, result.stdout, result.stderr
+
+    return run
+
+
+@pytest.fixture(scope="module")
+def semim_model(cli, store: Store) -> str:
+    code, out, err = cli("semim", "--labeled", LABELLED, "--unlabeled", UNLABELLED, "--preset", "tiny",
+                         "--run-id", "cli-semim")  # fmt: skip
+    assert code == 0, err
+    assert "model cli-semim.mixed (from cli-semim.pretrain)" in out and "pseudo_tracks" in out
+    return "cli-semim.mixed"
+
+
+def test_semim_trains_and_registers_the_mixed_model(semim_model: str, store: Store) -> None:
+    model = get_model(store, semim_model)
+    assert (model.parent, model.datasets) == ("cli-semim.pretrain", (LABELLED, UNLABELLED))
+    record = read_run(store, "cli-semim")
+    assert record is not None and (record.flow, record.status, record.parameters["preset"]) == (
+        "semim", "completed", "tiny",
+    )  # fmt: skip
+
+
+def test_auto_label_a_stored_dataset_with_keyframes(cli, semim_model: str, store: Store) -> None:
+    code, out, err = cli("auto-label", "--dataset", LABELLED, "--model", semim_model, "--keyframes", "2",
+                         "--run-id", "cli-label")  # fmt: skip
+    assert code == 0, err
+    assert "run cli-label: auto-labelled 0000 of lab" in out
+    conn = connect(store)
+    gt = read_tracks(conn, LABELLED, "0000", source="ground_truth")
+    labels = {t.track_id: t for t in read_tracks(conn, LABELLED, "0000", run_id="cli-label")}
+    assert sorted(labels) == sorted(t.track_id for t in gt)
+    for track in gt:
+        label = labels[track.track_id]
+        np.testing.assert_array_equal(label.frames, np.arange(track.frames[0], track.frames[-1] + 1))
+        np.testing.assert_array_equal(label.boxes[np.searchsorted(label.frames, track.frames[::2])], track.boxes[::2])
+        assert label.model_id == semim_model
+
+
+def test_adapt_a_model_to_a_kitti_sequence_on_generated_simulated_data(
+    cli, semim_model: str, store: Store, sim_root: Path, tmp_path: Path
+) -> None:
+    init = sim_root / "label_02" / "0001.txt"
+    code, out, err = cli(
+        "auto-label", "--data", sim_root, "--sequence", "0001", "--init", init, "--out", tmp_path / "pred",
+        "--adapt", "--model", semim_model, "--preset", "tiny", "--sim-sequences", "1", "--sim-frames", "12",
+        "--run-id", "cli-adapt",
+    )  # fmt: skip
+    assert code == 0, err
+    calib = read_calib(sim_root / "calib" / "0001.txt")
+    labels = {t.track_id: t for t in read_labels(tmp_path / "pred" / "0001.txt", calib)}
+    init_tracks = read_labels(init, calib)
+    assert sorted(labels) == sorted(t.track_id for t in init_tracks)
+    for track in init_tracks:  # from the first box, over the labelled span (no --to-end)
+        np.testing.assert_array_equal(labels[track.track_id].frames, np.arange(track.frames[0], track.frames[-1] + 1))
+    adapted = get_model(store, "cli-adapt.semim.mixed")
+    assert adapted.parent == semim_model  # started from --model: no pre-training
+    assert adapted.datasets[0] == "sim-s0-1x12" and "sim-s0-1x12" in {d.name for d in list_datasets(connect(store))}
+    assert read_run(store, "cli-adapt.semim.pretrain") is None
+    assert f"labels of run cli-adapt.semim.label (model {adapted.model_id})" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("auto-label",), "give --dataset NAME"),
+        (("auto-label", "--data", "/nowhere", "--sequence", "0000"), "--data needs --sequence, --init and --out"),
+        (("auto-label", "--dataset", "absent", "--model", "m"), "holds no ingested sequence"),
+        (("auto-label", "--dataset", LABELLED, "--model", "not-registered"), "no model 'not-registered'"),
+        (("semim", "--labeled", "absent", "--unlabeled", UNLABELLED, "--preset", "tiny"), "holds no ingested"),
+    ],
+)
+def test_bad_input_exits_2_with_the_reason(cli, args: tuple[str, ...], message: str) -> None:
+    code, _, err = cli(*args)
+    assert code == 2 and message in err
+
+
+def test_reusing_a_run_id_for_other_parameters_exits_2(cli, semim_model: str) -> None:
+    code, _, err = cli("auto-label", "--dataset", LABELLED, "--model", semim_model, "--run-id", "cli-label")
+    assert code == 2 and "run id 'cli-label' was started as auto_label with parameters" in err
