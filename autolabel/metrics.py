@@ -46,10 +46,15 @@ def _per_frame(values: np.ndarray, name: str) -> np.ndarray:
     return values
 
 
+IOU_TOLERANCE = 1e-9
+"""Slack on the IoU thresholds for floating-point round-off (far below any meaningful overlap)."""
+
+
 def success_curve(ious: np.ndarray) -> np.ndarray:
     """(T,) per-frame 3D IoU -> (21,) fraction of frames with IoU >= each SUCCESS_THRESHOLDS."""
     ious = _per_frame(ious, "ious")
-    return np.mean(ious[None, :] >= SUCCESS_THRESHOLDS[:, None], axis=1)
+    # A box's IoU with itself comes out as 1 - 1e-16 in floating point; it must pass t = 1.
+    return np.mean(ious[None, :] >= SUCCESS_THRESHOLDS[:, None] - IOU_TOLERANCE, axis=1)
 
 
 def precision_curve(errors: np.ndarray) -> np.ndarray:

@@ -45,15 +45,16 @@ def main() -> None:
     parser.add_argument("--train-sequences", type=int, default=6)
     parser.add_argument("--test-sequences", type=int, default=3)
     parser.add_argument("--frames", type=int, default=80)
-    parser.add_argument("--epochs", type=int, default=16, help="M²-Track epochs")
-    parser.add_argument("--mvanilla-epochs", type=int, default=8)
+    parser.add_argument("--epochs", type=int, default=12, help="M²-Track epochs")
+    parser.add_argument("--mvanilla-epochs", type=int, default=6)
     parser.add_argument("--steps-per-epoch", type=int, default=100)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1 beats 2 for the cpu preset)")
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
 
     train_set = simulated(args.out / "train", args.train_sequences, args.frames, seed=101)
     test_set = simulated(args.out / "test", args.test_sequences, args.frames, seed=202)
-    config = replace(train_preset("cpu"), max_steps_per_epoch=args.steps_per_epoch)
+    config = replace(train_preset("cpu"), max_steps_per_epoch=args.steps_per_epoch, threads=args.threads)
     trained: dict[str, tuple[torch.nn.Module, float]] = {}
     for kind, epochs in (("mvanilla", args.mvanilla_epochs), ("m2track", args.epochs)):
         started = time.perf_counter()

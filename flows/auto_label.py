@@ -92,7 +92,8 @@ def auto_label(
             for name in written:
                 progress.advance(f"{name} (committed by an earlier attempt)")
             common = dict(store=run.store, dataset=dataset, checkpoint=weights, init_run_id=init_run_id,
-                          keyframes=keyframes, to_end=to_end, ensemble=ensemble, device=run.settings.device)
+                          keyframes=keyframes, to_end=to_end, ensemble=ensemble, device=run.settings.device,
+                          threads=run.settings.torch_threads)  # fmt: skip
             todo = {name: {**common, "sequence": name} for name in names if name not in written}
             for name, tracks in map_sequences(run.settings, auto_label_sequence, todo):
                 store_tracks(run.store, dataset, name, tracks, run.run_id, "auto", model_id)

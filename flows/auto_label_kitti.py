@@ -139,7 +139,7 @@ def auto_label_kitti(
             ingest_kitti_sequence(run.store, root, sequence, dataset)
             store_init_labels(run.store, dataset, root, sequence, init_path, init_run)
             if adapt:
-                work_dir = run.settings.work_dir
+                work_dir = run.settings.scratch_dir
                 source = labelled or simulated_dataset(run.store, work_dir, sim_sequences, sim_frames, seed)
                 semim(source, dataset, preset, {**(config or {}), "mode": "offline"},
                       unlabelled_sequences=[sequence], init_run_id=init_run, to_end=True,

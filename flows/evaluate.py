@@ -77,7 +77,7 @@ def evaluate(
             else:
                 weights = require_model(run.store, model_id).checkpoint if model_id else Path(checkpoint or "")
                 common = dict(store=run.store, dataset=dataset, checkpoint=weights, ensemble=ensemble,
-                              device=run.settings.device)  # fmt: skip
+                              device=run.settings.device, threads=run.settings.torch_threads)  # fmt: skip
                 predicted = dict(map_sequences(run.settings, auto_label_sequence,
                                                {name: {**common, "sequence": name} for name in names}))  # fmt: skip
             report = score_predictions(truth, predicted, categories)

@@ -131,12 +131,16 @@ def pseudo_label(
             for name in written:
                 progress.advance(f"{name} (committed by an earlier attempt)")
             common = dict(store=run.store, dataset=unlabelled, checkpoint=model.checkpoint, config=semim,
-                          model_id=model_id, init_run_id=init_run_id, to_end=to_end, device=run.settings.device)
+                          model_id=model_id, init_run_id=init_run_id, to_end=to_end, device=run.settings.device,
+                          threads=run.settings.torch_threads)  # fmt: skip
             todo = {name: {**common, "sequence": name} for name in names if name not in written}
             for name, tracks in map_sequences(run.settings, pseudo_label_sequence, todo):
                 store_tracks(run.store, unlabelled, name, tracks, run.run_id, "pseudo", model_id, round)
                 progress.advance(name)
             statistics = run_statistics(run.store, run.run_id)
+            if not statistics:
+                raise InputError(None, f"no first box of {', '.join(semim.categories)} to pseudo-label in "
+                                 f"{unlabelled} ({', '.join(names)})")  # fmt: skip
             metrics = store_metrics(run.store, run.run_id, "pseudo_label", summarize_statistics(statistics), round)
             rows = [vars(s) for s in statistics]
             publish_report("pseudo_label", run.run_id, f"Pseudo labels of {unlabelled} by {model_id}", metrics, rows)

@@ -5,7 +5,8 @@
     AUTOLABEL_CLUSTER_ADDRESS=tcp://...     the Dask scheduler or Ray cluster to use (none: a local one)
     AUTOLABEL_MAX_WORKERS=2                 threads of the thread pool
     AUTOLABEL_DEVICE=cpu                    torch device of tracking (training follows its preset)
-    AUTOLABEL_WORK_DIR=data/work            scratch data a flow generates (simulated sequences)
+    AUTOLABEL_TORCH_THREADS=1               torch CPU threads per tracking task (the pool runs several)
+    AUTOLABEL_WORK_DIR=/data/work           scratch data a flow generates (default: STORE_ROOT/../work)
     AUTOLABEL_PROGRESS=true                 training's tqdm bars on stderr
 
 Nothing needs a Prefect server set up by hand: with no ``PREFECT_API_URL`` a flow run starts
@@ -39,8 +40,16 @@ class FlowSettings(BaseSettings):
     )
     max_workers: int = Field(2, ge=1, description="Threads of the default thread-pool task runner.")
     device: str = Field("cpu", description="Torch device for tracking (pseudo-labelling, auto-labelling).")
-    work_dir: Path = Field(Path("data/work"), description="Scratch data the flows generate.")
+    torch_threads: int = Field(
+        1, ge=1, description="Torch CPU threads of each tracking task (max_workers tasks run at once)."
+    )
+    work_dir: Path | None = Field(None, description="Scratch data the flows generate; None: beside the store.")
     progress: bool = Field(True, description="tqdm bars of training on stderr (runs always log progress).")
+
+    @property
+    def scratch_dir(self) -> Path:
+        """``work_dir``, or the folder ``work`` beside the store root (on the same volume)."""
+        return self.work_dir if self.work_dir is not None else self.store_root.resolve().parent / "work"
 
 
 def load_settings(store_root: str | Path | None = None) -> FlowSettings:

@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import torch
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
@@ -98,8 +99,11 @@ def auto_label_sequence(
     to_end: bool = False,
     ensemble: bool = True,
     device: str = "cpu",
+    threads: int = 1,
 ) -> list[Track]:
     """Label one stored sequence from its init tracks (run ``init_run_id``'s, else ground truth)."""
+    # A fixed, small torch pool: tasks run side by side, and oversubscribed cores slow torch 10x.
+    torch.set_num_threads(threads)
     init = read_init_tracks.fn(store, dataset, sequence, init_run_id)
     tracker = load_tracker(checkpoint, device)
     config = TrackingConfig(ensemble_frames=3 if ensemble else 2)

@@ -12,6 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Literal
 
+import torch
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
@@ -69,8 +70,11 @@ def pseudo_label_sequence(
     init_run_id: str | None = None,
     to_end: bool = False,
     device: str = "cpu",
+    threads: int = 1,
 ) -> list[Track]:
     """SEMIM step 2 for one sequence: follow each first box with the model -> pseudo-label tracks."""
+    # A fixed, small torch pool: tasks run side by side, and oversubscribed cores slow torch 10x.
+    torch.set_num_threads(threads)
     unlabelled = read_first_boxes.fn(store, dataset, sequence, init_run_id, to_end)
     if not unlabelled.tracks:
         return []

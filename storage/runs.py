@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import duckdb
 import pyarrow as pa
@@ -119,7 +119,7 @@ def run_sequences(conn: duckdb.DuckDBPyConnection, run_id: str) -> list[RunSeque
 
 
 RunStatus = Literal["running", "completed", "failed"]
-RUN_STATUSES: tuple[str, ...] = ("running", "completed", "failed")
+RUN_STATUSES: tuple[str, ...] = get_args(RunStatus)
 RUN_FILE = "run.parquet"
 RUN_SCHEMA = pa.schema(
     [
@@ -186,12 +186,6 @@ def parameters_json(parameters: Mapping[str, Any]) -> str:
     return json.dumps(dict(parameters), sort_keys=True, default=str)
 
 
-def _status_row(status: str, message: str | None) -> pa.Table:
-    if status not in RUN_STATUSES:
-        raise ValueError(f"run status {status!r} is not one of {RUN_STATUSES}")
-    return pa.table({"status": [status], "at": [datetime.now(UTC)], "message": [message]}, schema=STATUS_SCHEMA)
-
-
 def record_run_start(store: Store, run_id: str, flow: str, parameters: Mapping[str, Any]) -> RunRecord:
     """Mark run ``run_id`` of ``flow`` as running (first start: also record what it is).
 
@@ -219,11 +213,14 @@ def record_run_start(store: Store, run_id: str, flow: str, parameters: Mapping[s
 def record_run_status(store: Store, run_id: str, status: RunStatus, message: str | None = None) -> Path:
     """Append a status row to a started run; returns the file written."""
     folder = run_dir(store, run_id)
+    if status not in RUN_STATUSES:
+        raise ValueError(f"run status {status!r} is not one of {RUN_STATUSES}")
     if not (folder / RUN_FILE).is_file():
         raise ValueError(f"run {run_id!r} was never started (no {RUN_FILE} in {folder})")
     now = datetime.now(UTC)
     path = folder / f"status-{now:%Y%m%dT%H%M%S%f}-{uuid.uuid4().hex[:8]}.parquet"
-    write_parquet_atomic(path, _status_row(status, message))
+    row = {"status": [status], "at": [now], "message": [message]}
+    write_parquet_atomic(path, pa.table(row, schema=STATUS_SCHEMA))
     return path
 
 
@@ -280,20 +277,14 @@ def list_runs(store: Store, flow: str | None = None, status: str | None = None) 
     """Every recorded run (of ``flow``, in ``status``, when given), oldest first; one DuckDB query."""
     conn = duckdb.connect(":memory:")
     create_runs_views(conn, store)
-    where, params = ["TRUE"], []
-    for column, value in (("flow", flow), ("status", status)):
-        if value is not None:
-            where.append(f"{column} = ?")
-            params.append(value)
-    ids = [row[0] for row in conn.execute(
-        f"SELECT run_id FROM runs WHERE {' AND '.join(where)} ORDER BY created_at, run_id", params
-    ).fetchall()]  # fmt: skip
+    query = "SELECT run_id FROM runs WHERE (? IS NULL OR flow = ?) AND (? IS NULL OR status = ?)"
+    rows = conn.execute(query + " ORDER BY created_at, run_id", [flow, flow, status, status]).fetchall()
+    ids = [row[0] for row in rows]
     return [record for record in (read_run(store, run_id) for run_id in ids) if record is not None]
 
 
 def _seed(path: Path, schema: pa.Schema) -> str:
-    """Write a zero-row file of ``schema`` at ``path`` if absent (so a glob over a store without
-    runs still has columns); returns the glob of every run's file of that kind."""
+    """A zero-row file of ``schema`` at ``path`` (a glob's columns without runs) -> the glob of its kind."""
     if not path.is_file():
         path.parent.mkdir(parents=True, exist_ok=True)
         write_parquet_once(path, schema.empty_table())

@@ -10,9 +10,7 @@ both data sets' pair ids, the SEMIM round, the parent (pre-trained) model and th
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -37,7 +35,14 @@ from autolabel.train.config import TrainConfig
 from autolabel.train.distributed import DistributedContext, resolve_device
 from autolabel.train.engine import evaluate
 from autolabel.train.pairs import PairSpec, build_pair_specs, data_fingerprint
-from autolabel.train.trainer import LOG_COLUMNS, autocast_dtype, deterministic_mode, make_loader, resolve_categories
+from autolabel.train.trainer import (
+    LOG_COLUMNS,
+    autocast_dtype,
+    deterministic_mode,
+    make_loader,
+    resolve_categories,
+    write_log,
+)
 
 MIXED_LOG_COLUMNS: tuple[str, ...] = (
     *LOG_COLUMNS, "forward", "cycle", "grad_norm", "cycle_samples", "augmented_samples", "unlabelled_samples",
@@ -58,20 +63,6 @@ class MixedTrainResult:
     data: TrainingData
     validation: OPEReport | None
     provenance: dict[str, Any]
-
-
-def write_mixed_log(path: Path, history: Sequence[dict[str, float]]) -> None:
-    """Rewrite the CSV log (MIXED_LOG_COLUMNS) from ``history``: temporary file, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(temporary, "w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=MIXED_LOG_COLUMNS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(history)
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
 
 
 def file_sha256(path: Path) -> str:
@@ -191,7 +182,7 @@ def mixed_train(
                 history.append(_log_row(stats, report))
                 if progress:
                     tqdm.write(_summary(history[-1]), file=sys.stderr)
-                write_mixed_log(log_path, history)
+                write_log(log_path, history, MIXED_LOG_COLUMNS)
                 if epoch % config.checkpoint_every == 0 or epoch == config.epochs:
                     metrics = {k: v for k, v in history[-1].items() if k != "epoch"}
                     save_checkpoint(

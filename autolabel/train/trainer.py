@@ -115,13 +115,15 @@ def _log_row(stats: EpochStats, report: OPEReport | None) -> dict[str, float]:
     return row
 
 
-def write_log(path: Path, history: Sequence[dict[str, float]]) -> None:
+def write_log(
+    path: Path, history: Sequence[dict[str, float]], columns: Sequence[str] = LOG_COLUMNS
+) -> None:
     """Rewrite the whole CSV log from ``history`` (temporary file + rename: never half a log)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(temporary, "w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=LOG_COLUMNS, extrasaction="ignore")
+            writer = csv.DictWriter(handle, fieldnames=list(columns), extrasaction="ignore")
             writer.writeheader()
             writer.writerows(history)
         os.replace(temporary, path)

@@ -30,6 +30,7 @@ def build_app() -> typer.Typer:
         demo_command,
         export_command,
         ingest_command,
+        semim_commands,
         serve_command,
         simulate_command,
         tracker_commands,
@@ -50,6 +51,7 @@ def build_app() -> typer.Typer:
         export_command,
         train_command,
         tracker_commands,
+        semim_commands,
         serve_command,
         demo_command,
     ):

@@ -107,7 +107,9 @@ def auto_label_command(
     dataset: Annotated[str | None, typer.Option("--dataset", help="Stored dataset to label.")] = None,
     model: Annotated[str | None, typer.Option("--model", help="Registered model id.")] = None,
     checkpoint: Annotated[Path | None, typer.Option("--checkpoint", help="Tracker checkpoint file.")] = None,
-    keyframes: Annotated[int | None, typer.Option("--keyframes", min=1, help="Keep every K-th box, fill.")] = None,
+    keyframes: Annotated[
+        int | None, typer.Option("--keyframes", min=1, help="Keep every K-th labelled box and the last; fill between.")
+    ] = None,
     to_end: Annotated[bool, typer.Option("--to-end", help="Follow each object to the last frame.")] = False,
     sequences: Annotated[list[str] | None, typer.Option("--sequences", help="Of --dataset (default: all).")] = None,
     init_run: Annotated[str | None, typer.Option("--init-run", help="Start from this run's tracks.")] = None,

@@ -207,3 +207,16 @@ def test_format_comparison_lists_each_tracker_with_its_scores() -> None:
     assert lines[0].split() == ["tracker", "success", "precision", "frames", "Car", "succ."]
     assert lines[2].split() == ["perfect", "100.0", "100.0", "4", "100.0"]
     assert lines[3].split() == ["failed", "2.5", "0.0", "4", "2.5"]
+
+
+def test_a_perfect_tracker_scores_100_despite_iou_round_off() -> None:
+    from autolabel.geometry import iou_3d
+
+    rng = np.random.default_rng(3)
+    boxes = np.column_stack(
+        [rng.uniform(-40, 40, (200, 3)), rng.uniform(0.5, 5, (200, 3)), rng.uniform(-np.pi, np.pi, 200)]
+    )
+    ious = iou_3d(boxes, boxes)
+    assert np.all(np.abs(ious - 1.0) < 1e-9)
+    report = aggregate([evaluate_track(boxes, boxes, track_id=1, category="Car")])
+    assert report.mean.success == 100.0 and report.mean.precision == 100.0

@@ -21,7 +21,9 @@ RUN = "semim-1"
 
 
 @pytest.fixture(scope="module")
-def semim_run(prefect_harness: None, sim_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Store, SemimRun]:
+def semim_run(
+    prefect_harness: None, sim_root: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Store, SemimRun]:
     store = make_flow_store(tmp_path_factory.mktemp("semim"), sim_root)
     return store, semim(LABELLED, UNLABELLED, preset="tiny", run_id=RUN, store_root=str(store.root))
 
