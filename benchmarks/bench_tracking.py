@@ -117,7 +117,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 8])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
-        "--models", nargs="+", default=["paper", "cpu", "noop"], choices=["paper", "cpu", "noop"]
+        "--models", nargs="+", default=["paper", "cpu", "noop"], choices=["paper", "mvanilla", "cpu", "noop"]
     )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -131,7 +131,8 @@ def main() -> None:
     print(f"data: {source}; torch {torch.__version__}, {torch.get_num_threads()} threads, fp32, CPU")
     print(f"{'model':<8} {'batch':>5} {'ensemble':>8} {'frames/s':>9} {'ms/frame':>9} {'best f/s':>9}")
     for name in args.models:
-        config = ModelConfig() if name == "paper" else model_preset("cpu") if name == "cpu" else None
+        configs = {"paper": ModelConfig(), "mvanilla": ModelConfig(kind="mvanilla"), "cpu": model_preset("cpu")}
+        config = configs.get(name)
         model = NoOpNet() if config is None else build_model(config)
         points = 1024 if config is None else config.points_per_frame
         tracker = NetworkTracker(model, SearchRegionConfig(n_prev=points, n_cur=points), "cpu")
