@@ -33,7 +33,7 @@ from autolabel.search_region import SearchRegionConfig
 from autolabel.semi.delete_cut_paste import BoxedPair, MotionAugmentConfig, delete_cut_paste_pair
 from autolabel.semi.motion_augment import SourcePairSampler
 from autolabel.train.augment import AugmentConfig, AugmentedPair, augment_pair
-from autolabel.train.dataset import PairCollator, PairDataset, RawPair, crop_to_reach
+from autolabel.train.dataset import PairCollator, PairDataset, RawPair, crop_to_reach, raw_pair
 from autolabel.train.pairs import PairConfig, PairSpec, build_pair_specs
 from autolabel.train.targets import DYNAMIC_THRESHOLD_M
 
@@ -173,16 +173,7 @@ class MixedPairDataset(torch.utils.data.Dataset):
             pair = augment_pair(
                 pasted.points_1, pasted.points_2, pasted.box_1, pasted.box_2, rng, part.augment, flippable
             )
-        return RawPair(
-            prev_points=crop_to_reach(pair.prev_points, pair.ref_box, self.search.margin),
-            cur_points=crop_to_reach(pair.cur_points, pair.ref_box, self.search.margin),
-            ref_box=np.array(pair.ref_box, dtype=np.float64),
-            gt_prev=np.array(pair.gt_prev, dtype=np.float64),
-            gt_cur=np.array(pair.gt_cur, dtype=np.float64),
-            weight=spec.weight,
-            seed=int(rng.integers(0, 2**31 - 1)),
-            pair_id=spec.pair_id,
-        )
+        return raw_pair(pair, spec, rng, self.search.margin)
 
 
 @dataclass

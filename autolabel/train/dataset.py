@@ -91,16 +91,21 @@ class PairDataset(torch.utils.data.Dataset):
         else:
             flippable = spec.cur_box_points is None or spec.cur_box_points >= self.min_ref_points
             pair = augment_pair(prev_points, cur_points, gt_prev, gt_cur, rng, self.augment, flippable)
-        return RawPair(
-            prev_points=crop_to_reach(pair.prev_points, pair.ref_box, self.search.margin),
-            cur_points=crop_to_reach(pair.cur_points, pair.ref_box, self.search.margin),
-            ref_box=np.array(pair.ref_box, dtype=np.float64),
-            gt_prev=np.array(pair.gt_prev, dtype=np.float64),
-            gt_cur=np.array(pair.gt_cur, dtype=np.float64),
-            weight=spec.weight,
-            seed=int(rng.integers(0, 2**31 - 1)),
-            pair_id=spec.pair_id,
-        )
+        return raw_pair(pair, spec, rng, self.search.margin)
+
+
+def raw_pair(pair: AugmentedPair, spec: PairSpec, rng: np.random.Generator, margin: float) -> RawPair:
+    """An augmented pair cropped to its reference box's search reach, with the collator's seed drawn."""
+    return RawPair(
+        prev_points=crop_to_reach(pair.prev_points, pair.ref_box, margin),
+        cur_points=crop_to_reach(pair.cur_points, pair.ref_box, margin),
+        ref_box=np.array(pair.ref_box, dtype=np.float64),
+        gt_prev=np.array(pair.gt_prev, dtype=np.float64),
+        gt_cur=np.array(pair.gt_cur, dtype=np.float64),
+        weight=spec.weight,
+        seed=int(rng.integers(0, 2**31 - 1)),
+        pair_id=spec.pair_id,
+    )
 
 
 AUGMENT_SLACK_M = 1.0
