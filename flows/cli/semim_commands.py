@@ -18,7 +18,6 @@ its labelled set: --labeled, or a simulated dataset generated for it), starting 
 
 from __future__ import annotations
 
-import json
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
@@ -26,6 +25,7 @@ from typing import Annotated, Any
 import typer
 
 from autolabel.errors import InputError
+from flows.cli.json_config import read_json_object
 from storage.runs import RunConflict
 
 
@@ -56,15 +56,7 @@ def read_overrides(path: Path | None) -> dict[str, Any] | None:
     """The JSON object of a --config file; InputError naming the file (and line) otherwise."""
     if path is None:
         return None
-    try:
-        values = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as error:
-        raise InputError(path, f"cannot read config: {error}") from error
-    except json.JSONDecodeError as error:
-        raise InputError(path, f"not JSON: {error.msg}", line=error.lineno) from error
-    if not isinstance(values, dict):
-        raise InputError(path, "expected a JSON object of SemimConfig fields")
-    return values
+    return read_json_object(path, "SemimConfig")
 
 
 def _store(store: Path | None) -> str | None:

@@ -10,7 +10,6 @@ files. Bad input (an unknown category, an unreadable or invalid --config) exits 
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -23,6 +22,7 @@ from autolabel.data.types import CATEGORIES
 from autolabel.errors import ConfigError, InputError
 from autolabel.sim.config import SimConfig
 from autolabel.sim.simulate import simulate_dataset
+from flows.cli.json_config import read_json_object
 
 
 def register(app: typer.Typer) -> None:
@@ -66,14 +66,7 @@ def parse_categories(values: list[str]) -> tuple[str, ...]:
 def _load_config(path: Path | None) -> SimConfig:
     if path is None:
         return SimConfig()
-    try:
-        values = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"cannot read config: {exc}") from exc
-    except json.JSONDecodeError as exc:
-        raise InputError(path, f"not JSON: {exc.msg}", line=exc.lineno) from exc
-    if not isinstance(values, dict):
-        raise InputError(path, "expected a JSON object of SimConfig fields")
+    values = read_json_object(path, "SimConfig")
     try:
         return config_from_dict(SimConfig, values)
     except (ConfigError, TypeError) as exc:
