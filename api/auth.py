@@ -25,6 +25,20 @@ def _unauthorized(message: str) -> HTTPException:
     return HTTPException(status_code=401, detail=message, headers={"WWW-Authenticate": "Bearer"})
 
 
+def presented_key(request: Request) -> str | None:
+    """The key a request carries (Bearer first, then X-API-Key), or None."""
+    scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() == "bearer" and credentials.strip():
+        return credentials.strip()
+    return request.headers.get("x-api-key", "").strip() or None
+
+
+def is_authenticated(request: Request) -> bool:
+    """Whether the request carries a known, unrevoked key (of any scope)."""
+    presented = presented_key(request)
+    return presented is not None and request.app.state.autolabel.keys.verify(presented) is not None
+
+
 async def authenticate(
     request: Request,
     bearer: Annotated[HTTPAuthorizationCredentials | None, Security(_bearer)],

@@ -13,13 +13,18 @@ from typing import Any
 
 import duckdb
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import request_validation_exception_handler
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
+from api.auth import is_authenticated
 from autolabel.errors import InputError
 from storage.layout import MissingFromStore
 
 logger = logging.getLogger(__name__)
+UNAUTHENTICATED_PATHS = frozenset({"/health"})
+"""The routes that take no key (a validation error there is always 422)."""
 
 
 class ErrorResponse(BaseModel):
@@ -78,6 +83,14 @@ def install_error_handlers(app: FastAPI) -> None:
     async def refused(_: Request, error: Exception) -> JSONResponse:
         return _error(400, str(error))
 
+    async def invalid(request: Request, error: RequestValidationError) -> JSONResponse:
+        # FastAPI decodes a JSON body before any dependency runs, so without this a caller with
+        # no key would learn how a body is checked (422) before being told to authenticate.
+        if request.url.path not in UNAUTHENTICATED_PATHS and not is_authenticated(request):
+            message = "an API key is required: send 'Authorization: Bearer KEY' or 'X-API-Key: KEY'"
+            return _error(401, message, {"WWW-Authenticate": "Bearer"})
+        return await request_validation_exception_handler(request, error)
+
     async def conflict(_: Request, error: Exception) -> JSONResponse:
         return _error(409, str(error))
 
@@ -92,6 +105,7 @@ def install_error_handlers(app: FastAPI) -> None:
         logger.warning("store read failed: %s", error)
         return _error(503, "the store changed while it was read; try again", {"Retry-After": "1"})
 
+    app.add_exception_handler(RequestValidationError, invalid)
     app.add_exception_handler(MissingFromStore, missing)
     app.add_exception_handler(PathRefused, refused)
     app.add_exception_handler(InputError, refused)

@@ -1,7 +1,13 @@
-"""Shared fixtures: paths to the real data in ../shared, skipped with a reason where absent."""
+"""Shared fixtures: paths to the real data in ../shared (skipped with a reason where absent), and the
+one Prefect test harness of the session.
+
+The harness (a temporary Prefect server and database) starts once, on first use, and takes
+several seconds; every test that runs a flow or talks to a Prefect server shares it.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -26,3 +32,15 @@ def mcap_dir() -> Path:
     if not (MCAP_DIR / "ouster-os1-64-ros2.mcap").is_file():
         pytest.skip(f"real MCAP recordings not found at {MCAP_DIR} (needs ../shared/data beside the repo)")
     return MCAP_DIR
+
+
+@pytest.fixture(scope="session")
+def prefect_harness() -> Iterator[None]:
+    """Flows run against a temporary Prefect server; training runs without progress bars."""
+    from prefect.testing.utilities import prefect_test_harness  # imported on use: prefect loads in seconds
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("AUTOLABEL_PROGRESS", "false")
+        patch.setenv("PREFECT_SERVER_ANALYTICS_ENABLED", "false")  # no telemetry attempts offline
+        with prefect_test_harness(server_startup_timeout=60):
+            yield

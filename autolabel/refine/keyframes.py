@@ -158,37 +158,23 @@ def unreverse_track(reversed_track: Track, n_frames: int) -> Track:
     )
 
 
-def fill_gaps(
-    sequence: Sequence,
-    keyframes: Track,
-    tracker: Tracker,
-    config: TrackingConfig | None = None,
-    progress: bool = False,
-) -> Track:
-    """Boxes on every frame from the first to the last keyframe, keyframes unchanged.
-
-    keyframes: the labelled boxes (frames increasing). Every gap is tracked forward and
-    backward, all gaps in one batched ``track`` call, then fused (``fuse_forward_backward``).
-    Returns source "auto", scores the fused confidence (1 on keyframes), and
-    ``extras["keyframe"]`` (T,) bool marking the keyframes.
-    """
-    if len(keyframes) == 0:
-        raise ValueError(f"track {keyframes.track_id}: no keyframe to fill from")
-    config = config or TrackingConfig()
+def _gap_requests(sequence: Sequence, backward: Sequence, keyframes: Track) -> list[TrackRequest]:
+    """Per gap between consecutive keyframes a < b - 1: the forward request from a, then the backward one from b."""
     key_frames = np.asarray(keyframes.frames, dtype=np.int64)
     n = len(sequence)
-    backward_sequence = reversed_sequence(sequence)
-    gaps = np.flatnonzero(np.diff(key_frames) > 1)
     requests: list[TrackRequest] = []
-    for j in gaps:
+    for j in np.flatnonzero(np.diff(key_frames) > 1):
         a, b = int(key_frames[j]), int(key_frames[j + 1])
         tid, category = keyframes.track_id, keyframes.category
         requests.append(TrackRequest(sequence, tid, category, a, keyframes.boxes[j], b))
-        requests.append(
-            TrackRequest(backward_sequence, tid, category, n - 1 - b, keyframes.boxes[j + 1], n - 1 - a)
-        )
-    runs = run_tracking(requests, tracker, config, progress=progress) if requests else []
+        requests.append(TrackRequest(backward, tid, category, n - 1 - b, keyframes.boxes[j + 1], n - 1 - a))
+    return requests
 
+
+def _fused_track(keyframes: Track, runs: list[Track], n_frames: int) -> Track:
+    """The filled track of ``keyframes`` from its gaps' runs (forward, backward, forward, ... as requested)."""
+    key_frames = np.asarray(keyframes.frames, dtype=np.int64)
+    gaps = np.flatnonzero(np.diff(key_frames) > 1)
     frames = np.arange(key_frames[0], key_frames[-1] + 1, dtype=np.int64)
     fixed = np.isin(frames, key_frames)
     forward_boxes = np.zeros((len(frames), 7))
@@ -199,7 +185,7 @@ def fill_gaps(
     for k, j in enumerate(gaps):
         a, b = int(key_frames[j]), int(key_frames[j + 1])
         rows = slice(a - frames[0], b - frames[0] + 1)
-        forward_run, backward_run = runs[2 * k], unreverse_track(runs[2 * k + 1], n)
+        forward_run, backward_run = runs[2 * k], unreverse_track(runs[2 * k + 1], n_frames)
         forward_boxes[rows], forward_conf[rows] = forward_run.boxes, forward_run.scores
         backward_boxes[rows], backward_conf[rows] = backward_run.boxes, backward_run.scores
         forward_distance[rows] = np.arange(b - a + 1)
@@ -219,3 +205,46 @@ def fill_gaps(
         model_id=keyframes.model_id,
         extras={"keyframe": fixed},
     )
+
+
+def fill_gaps_many(
+    sequence: Sequence,
+    keyframe_tracks: list[Track],
+    tracker: Tracker,
+    config: TrackingConfig | None = None,
+    progress: bool = False,
+) -> list[Track]:
+    """``fill_gaps`` for every track of ``keyframe_tracks`` of one sequence, in one batched ``track`` call.
+
+    Every gap of every track is tracked forward and backward side by side (one network pass
+    per frame step for all of them); returns one filled Track per input track, in order.
+    """
+    for keyframes in keyframe_tracks:
+        if len(keyframes) == 0:
+            raise ValueError(f"track {keyframes.track_id}: no keyframe to fill from")
+    backward = reversed_sequence(sequence)
+    per_track = [_gap_requests(sequence, backward, keyframes) for keyframes in keyframe_tracks]
+    requests = [request for requests in per_track for request in requests]
+    runs = run_tracking(requests, tracker, config or TrackingConfig(), progress=progress) if requests else []
+    filled, start = [], 0
+    for keyframes, own in zip(keyframe_tracks, per_track, strict=True):
+        filled.append(_fused_track(keyframes, runs[start : start + len(own)], len(sequence)))
+        start += len(own)
+    return filled
+
+
+def fill_gaps(
+    sequence: Sequence,
+    keyframes: Track,
+    tracker: Tracker,
+    config: TrackingConfig | None = None,
+    progress: bool = False,
+) -> Track:
+    """Boxes on every frame from the first to the last keyframe, keyframes unchanged.
+
+    keyframes: the labelled boxes (frames increasing). Every gap is tracked forward and
+    backward, all gaps in one batched ``track`` call, then fused (``fuse_forward_backward``).
+    Returns source "auto", scores the fused confidence (1 on keyframes), and
+    ``extras["keyframe"]`` (T,) bool marking the keyframes.
+    """
+    return fill_gaps_many(sequence, [keyframes], tracker, config, progress)[0]

@@ -11,15 +11,23 @@ backward search region is selected around the (detached) forward box with a hard
 non-differentiable mask, but its points are then re-expressed in the canonical frame of the
 forward box *with* its gradient (geometry_torch transforms), so the tracker's parameters get
 gradient through both passes, also through where the forward pass put the box.
+
+In training, the backward pass runs with BatchNorm on its running statistics
+(``batch_norm_frozen``): the cycle samples of a batch are few, and BatchNorm over two or three
+of them makes the cycle's gradient explode (measured: a global norm of 1.6e7 with 2 samples,
+1.2e4 with 4, 51 with 32; 30-60 with frozen statistics at any count). The forward half can be
+the training pass's own prediction for those samples (``forward_pose``), made on the whole batch.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from autolabel.geometry_torch import apply_rtm, box_aware_features, box_to_world, world_to_box
 from autolabel.model.inputs import ModelInputs, TrackerOutput
@@ -86,6 +94,22 @@ def reexpress_inputs(inputs: ModelInputs, region_boxes: torch.Tensor, boxes: tor
     return replace(inputs, points=points, box_aware=box_aware)
 
 
+@contextmanager
+def batch_norm_frozen(network: nn.Module) -> Iterator[None]:
+    """Within the block every BatchNorm of ``network`` normalises with (and keeps) its running statistics.
+
+    Gradients still flow through it (a fixed affine map); the rest of the network keeps its mode.
+    """
+    norms = [m for m in network.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.training]
+    for module in norms:
+        module.train(False)
+    try:
+        yield
+    finally:
+        for module in norms:
+            module.train(True)
+
+
 def cycle_consistency(
     network: Network,
     start_points: Sequence[torch.Tensor],
@@ -95,6 +119,7 @@ def cycle_consistency(
     generator: torch.Generator | None = None,
     delta: float = 1.0,
     weight: torch.Tensor | None = None,
+    forward_pose: torch.Tensor | None = None,
 ) -> CycleResult:
     """Forward-then-backward tracking of B start boxes and the cycle loss between start and return.
 
@@ -102,10 +127,15 @@ def cycle_consistency(
     frame for both, metres); start_boxes: (B, 7) B_t in that frame, not differentiated.
     network: ModelInputs -> TrackerOutput; ``output.box`` is the (x, y, z, yaw) pose in the
     reference box's canonical frame. Runs on start_boxes' device.
+    forward_pose: (B, 4) the network's forward prediction from start_boxes, with its gradient,
+    when the caller already has it (the training pass); None: this function runs that pass.
     """
     start = start_boxes.detach().to(torch.float64)
-    forward_inputs = build_model_inputs(start_points, other_points, start, search, generator)
-    forward_pose = network(forward_inputs).box
+    if forward_pose is None:
+        forward_inputs = build_model_inputs(start_points, other_points, start, search, generator)
+        forward_pose = network(forward_inputs).box
+    elif forward_pose.shape != (start.shape[0], 4):
+        raise ValueError(f"forward_pose must be ({start.shape[0]}, 4), got {tuple(forward_pose.shape)}")
     forward_boxes = apply_rtm(start, forward_pose.to(torch.float64))
 
     region = forward_boxes.detach()

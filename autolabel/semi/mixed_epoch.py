@@ -6,8 +6,9 @@ L_forward is the supervised criterion (eq. loss_full) on the whole mixed batch w
 weights (1 for labelled pairs, lambda for pseudo-labelled ones, ``TrainingTargets.weight``),
 i.e. eq. (loss_forward) up to the normalisation by the batch instead of by each set's size.
 L_cycle (autolabel.semi.cycle_loss) is averaged over the batch's cycle samples, the
-unlabelled pairs that delete-cut-paste left alone, tracked forward from their reference box
-over the same raw points and back. The gradient norm is clipped before every step.
+unlabelled pairs that delete-cut-paste left alone: the training pass's prediction for them is
+the forward half, and the backward half runs with BatchNorm's running statistics (see
+autolabel.semi.cycle_loss). The gradient norm is clipped before every step.
 """
 
 from __future__ import annotations
@@ -23,13 +24,13 @@ from tqdm import tqdm
 
 from autolabel.model.loss import TrackingCriterion
 from autolabel.search_region import SearchRegionConfig
-from autolabel.semi.cycle_loss import cycle_consistency
+from autolabel.semi.cycle_loss import batch_norm_frozen, cycle_consistency
 from autolabel.semi.mixed_dataset import MixedBatch
 from autolabel.train.engine import EpochStats, float32_output
 
 _POSTFIX_EVERY = 10  # steps between progress-bar updates (each one syncs the device)
-MIN_CYCLE_SAMPLES = 2
-"""A batch with fewer cycle samples adds no cycle term: BatchNorm trains on 2 samples or more."""
+MIN_CYCLE_SAMPLES = 1
+"""A batch with fewer cycle samples adds no cycle term."""
 
 
 @dataclass(frozen=True)
@@ -72,10 +73,11 @@ def semim_loss(
     terms["forward"] = terms["loss"]
     if cycle_weight > 0 and len(batch.cycle_start_points) >= MIN_CYCLE_SAMPLES:
         generator = torch.Generator().manual_seed(batch.cycle_seed)
-        with torch.autocast(device_type, **autocast):
+        forward_pose = output.box[batch.cycle].float()  # the samples' forward tracking, made on the whole batch
+        with torch.autocast(device_type, **autocast), batch_norm_frozen(network):
             cycle = cycle_consistency(
                 network, batch.cycle_start_points, batch.cycle_other_points, batch.cycle_start_boxes,
-                search, generator, delta=criterion.config.huber_delta,
+                search, generator, delta=criterion.config.huber_delta, forward_pose=forward_pose,
             )  # fmt: skip
         terms["cycle"] = cycle.loss.float()
         terms["loss"] = terms["forward"] + cycle_weight * terms["cycle"]

@@ -78,6 +78,19 @@ def test_revoked_key_stops_working(writable_env: ApiEnv) -> None:
     assert writable_env.client.get("/datasets", headers=headers).status_code == 401
 
 
+@pytest.mark.parametrize("path", ["/runs", "/tracks/synth:s1:run-r1:1/corrections"])
+def test_authentication_comes_before_body_validation(api_env: ApiEnv, path: str) -> None:
+    """A caller without a valid key learns nothing about how bodies are checked: 401, never 422."""
+    broken = {"content": b'{"flow": ', "headers": {"content-type": "application/json"}}
+    assert api_env.client.post(path, **broken).status_code == 401
+    assert api_env.client.post(path, json={"unexpected": 1}).status_code == 401
+    wrong = api_env.client.post(path, content=broken["content"], headers=broken["headers"] | {"X-API-Key": "nonsense"})
+    assert wrong.status_code == 401 and wrong.headers["www-authenticate"] == "Bearer"
+    # With a valid key the body is checked as usual.
+    valid = api_env.client.post(path, content=broken["content"], headers=broken["headers"] | api_env.read)
+    assert valid.status_code == 422 and valid.json()["detail"][0]["type"] == "json_invalid"
+
+
 @pytest.mark.parametrize(("path", "body"), WRITE_ROUTES)
 def test_read_key_changes_nothing(writable_env: ApiEnv, path: str, body: dict) -> None:
     """COCO Annotator CVE-2026-2109: a low-privileged key must not change data."""

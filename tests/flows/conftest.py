@@ -1,16 +1,10 @@
-"""Fixtures of the flow tests: one Prefect test harness for the whole session, small simulated data.
-
-The harness (a temporary Prefect server and database) starts once, on first use, and takes
-several seconds; every flow test and CLI test that runs a flow shares it.
-"""
+"""Fixtures of the flow tests: small simulated data and stores (the Prefect harness is tests/conftest.py's)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from prefect.testing.utilities import prefect_test_harness
 
 from autolabel.model.build import build_model
 from autolabel.semi.config import semim_preset
@@ -21,16 +15,6 @@ from storage.layout import Store, open_store
 from storage.models import model_checkpoint_path, register_model
 
 LABELLED, UNLABELLED = "lab", "unl"
-
-
-@pytest.fixture(scope="session")
-def prefect_harness() -> Iterator[None]:
-    """Flows run against a temporary Prefect server; training runs without progress bars."""
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setenv("AUTOLABEL_PROGRESS", "false")
-        patch.setenv("PREFECT_SERVER_ANALYTICS_ENABLED", "false")  # no telemetry attempts offline
-        with prefect_test_harness(server_startup_timeout=60):
-            yield
 
 
 @pytest.fixture(scope="session")

@@ -10,6 +10,7 @@ from autolabel.geometry import wrap_angle
 from autolabel.refine.keyframes import (
     ReversedFrames,
     fill_gaps,
+    fill_gaps_many,
     fuse_forward_backward,
     interpolate_between_keyframes,
     keyframe_track,
@@ -133,3 +134,19 @@ def test_fill_gaps_with_a_single_keyframe_or_adjacent_keyframes() -> None:
     np.testing.assert_array_equal(adjacent.boxes, truth)
     with pytest.raises(ValueError):
         fill_gaps(sequence, truth_track(truth[:0]), PoseFitTracker())
+
+
+def test_fill_gaps_many_fills_every_track_as_fill_gaps_does_one() -> None:
+    truth = turning_boxes(32)
+    sequence = car_sequence(truth)
+    tracks = [keyframe_track(truth_track(truth, 0), 10), keyframe_track(truth_track(truth[5:27], 1), 5)]
+    tracks[1] = Track(1, "Car", tracks[1].frames + 5, tracks[1].boxes, tracks[1].scores)
+    together = fill_gaps_many(sequence, tracks, PoseFitTracker(), TrackingConfig())
+    assert [t.track_id for t in together] == [0, 1]
+    np.testing.assert_array_equal(together[1].frames, np.arange(5, 27))
+    for keys, filled in zip(tracks, together, strict=True):
+        alone = fill_gaps(sequence, keys, PoseFitTracker(), TrackingConfig())
+        np.testing.assert_array_equal(filled.frames, alone.frames)
+        np.testing.assert_allclose(filled.boxes, alone.boxes, atol=1e-9)
+        np.testing.assert_allclose(filled.scores, alone.scores, atol=1e-9)
+    assert fill_gaps_many(sequence, [], PoseFitTracker()) == []

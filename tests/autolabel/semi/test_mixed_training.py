@@ -97,7 +97,7 @@ def test_the_gradient_norm_is_clipped(scenes, one_thread: None) -> None:
     assert stats.steps == 3 and stats.samples == 24
     assert stats.grad_norm > 0.5  # an untrained network's gradients are larger than that ...
     assert len(optimizer.norms) == 3 and max(optimizer.norms) <= 0.5 * (1 + 1e-4)  # ... and got clipped
-    assert stats.cycle_samples == sum(len(b.cycle_start_points) for b in batches if len(b.cycle_start_points) >= 2)
+    assert stats.cycle_samples == sum(len(b.cycle_start_points) for b in batches)
     assert stats.unlabelled_samples == sum(int(b.unlabelled.sum()) for b in batches)
     assert np.isfinite(stats.losses["cycle"]) and stats.losses["loss"] > stats.losses["forward"]
 
