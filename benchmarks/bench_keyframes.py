@@ -1,11 +1,15 @@
 """Keyframe gap-filling against linear interpolation, keyframes every 5 and every 10 frames.
 
 A person labels every K-th frame of each track (and its last one); the frames between are
-filled either by linear interpolation of centre, size and yaw (what CVAT, Segments.ai and
-SUSTechPOINTS do) or by the tracker (forward from one keyframe, backward from the next, fused
-by confidence: autolabel.refine.keyframes.fill_gaps_many, every track of a sequence in one
-batched pass). Scored on the frames between keyframes only, against the ground truth: mean 3D
-IoU, OPE-style Success (AUC of IoU) and Precision (AUC of centre error, 0-2 m), mean centre error.
+filled by one of three fillers:
+- linear interpolation of centre, size and yaw (what CVAT, Segments.ai and SUSTechPOINTS do);
+- M²-Track fill: the learned tracker forward from one keyframe and backward from the next, fused
+  by confidence (autolabel.refine.keyframes.fill_gaps_many, every track in one batched pass);
+- registration fill: each keyframe's object points registered onto the frames of its gaps from
+  the interpolated pose, forward and backward, fused by fitness and blended with the
+  interpolation by its expected error (autolabel.refine.registration_fill, the product default).
+Scored on the frames between keyframes only, against the ground truth: mean 3D IoU, OPE-style
+Success (AUC of IoU) and Precision (AUC of centre error, 0-2 m), mean centre error.
 
 Uses the simulated test sequences and the cpu M²-Track of benchmarks/bench_tracker_table.py
 (run that first; it trains the model), all four categories.
@@ -29,6 +33,7 @@ from autolabel.iou import iou_3d
 from autolabel.metrics import precision, success
 from autolabel.network_tracker import NetworkTracker
 from autolabel.refine.keyframes import fill_gaps_many, interpolate_between_keyframes, keyframe_track
+from autolabel.refine.registration_fill import fill_by_registration
 from autolabel.tracking import TrackingConfig
 from autolabel.train.checkpoint import load_checkpoint
 
@@ -54,17 +59,21 @@ def score(ious: list[np.ndarray], errors: list[np.ndarray]) -> dict[str, float]:
 
 def compare(sequences: list[LabelledSequence], tracker: NetworkTracker, every: int) -> dict[str, dict]:
     """Both fillers on every track with at least two keyframes and a frame between them."""
-    results: dict[str, dict[str, list[np.ndarray]]] = {"linear interpolation": {}, "tracker fill": {}}
-    seconds = 0.0
+    results: dict[str, dict[str, list]] = {"linear interpolation": {}, "M²-Track fill": {}, "registration fill": {}}
+    seconds = {"M²-Track fill": 0.0, "registration fill": 0.0}
     for labelled in sequences:
         truths = [t for t in labelled.tracks if len(t) > every]
         keys = [keyframe_track(t, every) for t in truths]
         started = time.perf_counter()
         filled = fill_gaps_many(labelled.sequence, keys, tracker, TrackingConfig())
-        seconds += time.perf_counter() - started
-        for truth, key, fill in zip(truths, keys, filled, strict=True):
+        seconds["M²-Track fill"] += time.perf_counter() - started
+        started = time.perf_counter()
+        registered = [fill_by_registration(labelled.sequence, key) for key in keys]
+        seconds["registration fill"] += time.perf_counter() - started
+        for truth, key, fill, reg in zip(truths, keys, filled, registered, strict=True):
             linear = interpolate_between_keyframes(key.frames, key.boxes, fill.frames)
-            for name, boxes in (("linear interpolation", linear), ("tracker fill", fill.boxes)):
+            fillers = {"linear interpolation": linear, "M²-Track fill": fill.boxes, "registration fill": reg.boxes}
+            for name, boxes in fillers.items():
                 for group in ("all", truth.category):
                     bucket = results[name].setdefault(group, [])
                     bucket.append(between_frame_errors(truth, key, boxes, fill.frames))
@@ -72,7 +81,8 @@ def compare(sequences: list[LabelledSequence], tracker: NetworkTracker, every: i
         name: {group: score([p[0] for p in pairs], [p[1] for p in pairs]) for group, pairs in groups.items()}
         for name, groups in results.items()
     }
-    summary["tracker fill"]["all"]["seconds"] = seconds
+    for name, spent in seconds.items():
+        summary[name]["all"]["seconds"] = spent
     return summary
 
 
@@ -99,10 +109,12 @@ def main() -> None:
             lines.append(f"| {setting} | {filler} | {s['frames']} | {s['mean_iou']:.3f} | {s['success']:.1f} | "
                          f"{s['precision']:.1f} | {s['mean_centre_error_m']:.3f} |")  # fmt: skip
     categories = sorted({g for by in report.values() for groups in by.values() for g in groups} - {"all"})
-    lines += ["", "Success per category (linear -> tracker):"]
+    lines += ["", "Success per category (linear / M²-Track fill / registration fill):"]
     for setting, by_filler in report.items():
-        linear, filled = by_filler["linear interpolation"], by_filler["tracker fill"]
-        cells = [f"{c} {linear[c]['success']:.1f} -> {filled[c]['success']:.1f}" for c in categories if c in filled]
+        names = ("linear interpolation", "M²-Track fill", "registration fill")
+        linear, tracked, registered = (by_filler[name] for name in names)
+        cells = [f"{c} {linear[c]['success']:.1f} / {tracked[c]['success']:.1f} / {registered[c]['success']:.1f}"
+                 for c in categories if c in registered]  # fmt: skip
         lines.append(f"- {setting}: " + ", ".join(cells))
     table = "\n".join(lines)
     print(table)

@@ -63,6 +63,11 @@ def stage_config(config: SemimConfig, sequences: list[LabelledSequence], steps: 
     return replace(config, pretrain_epochs=epochs, mixed_epochs=epochs, train=train)
 
 
+def finished(checkpoint: Path) -> Path:
+    """The marker of a training stage that ran to its end."""
+    return checkpoint.with_suffix(".done")
+
+
 def score(checkpoint: Path, test: list[LabelledSequence]) -> OPEReport:
     loaded = load_checkpoint(checkpoint)
     return evaluate(loaded.model, test, loaded.search_config, categories=(CATEGORY,))
@@ -101,6 +106,7 @@ def main() -> None:
         path = make(*args, **kwargs)
         minutes[name] = (time.perf_counter() - begun) / 60
         print(f"{name}: {minutes[name]:.1f} min", flush=True)
+        finished(path).touch()  # a stage killed half-way leaves a checkpoint, but no marker
         return path
 
     for ratio in [*args.ratios, 1.0]:
@@ -110,7 +116,7 @@ def main() -> None:
         folder = args.out / f"ratio-{round(ratio * 100):03d}"
         config = stage_config(base, labelled, args.steps, args.max_steps_per_epoch)
         supervised = folder / "pretrained.pt"
-        if not supervised.is_file():
+        if not finished(supervised).is_file():
             timed(f"supervised {tag}", pretrain, labelled, config, supervised, progress=False)
         frames = sum(len(t) for s in labelled for t in s.tracks if t.category == CATEGORY)
         column = f"{tag} ({n_labelled} seq, {frames} frames)"
@@ -132,7 +138,7 @@ def main() -> None:
             )  # fmt: skip
             slug = name.split(" (")[0].replace("+ ", "plus-").replace(" ", "-")
             path = folder / f"mixed-{slug}.pt"
-            if not path.is_file():
+            if not finished(path).is_file():
                 timed(f"{name} {tag}", mixed_train, labelled, pseudo, variant, path, supervised, progress=False)
             report = score(path, test_set)
             if parts["cycle"] and parts["dcp"]:

@@ -25,6 +25,7 @@ from typing import Any
 from prefect import flow, task
 
 from autolabel.data.kitti import read_calib, read_labels, write_labels
+from autolabel.data.types import CATEGORIES
 from autolabel.errors import InputError
 from autolabel.sim.simulate import simulate_dataset
 from flows.auto_label import auto_label
@@ -64,8 +65,10 @@ def ingest_kitti_sequence(store: Store, root: Path, sequence: str, dataset: str)
 
 
 @task(**IO_RETRIES)
-def store_init_labels(store: Store, dataset: str, root: Path, sequence: str, init: Path, run_id: str) -> int:
-    """Store the tracks of label file ``init`` as run ``run_id``'s human-reviewed tracks; -> their count."""
+def store_init_labels(
+    store: Store, dataset: str, root: Path, sequence: str, init: Path, run_id: str
+) -> tuple[str, ...]:
+    """Store the tracks of label file ``init`` as run ``run_id``'s human-reviewed tracks; -> their categories."""
     tracks = read_labels(init, read_calib(root / "calib" / f"{sequence}.txt"))
     if not tracks:
         raise InputError(init, "no labelled box to start a track from")
@@ -73,7 +76,7 @@ def store_init_labels(store: Store, dataset: str, root: Path, sequence: str, ini
         write_tracks(store, dataset, sequence, tracks, run_id, source="human_reviewed")
     except ValueError as error:
         raise InputError(init, str(error)) from error
-    return len(tracks)
+    return tuple(sorted({t.category for t in tracks}))
 
 
 @task(**IO_RETRIES)
@@ -137,11 +140,16 @@ def auto_label_kitti(
     if not run.completed:
         with run.recording():
             ingest_kitti_sequence(run.store, root, sequence, dataset)
-            store_init_labels(run.store, dataset, root, sequence, init_path, init_run)
+            categories = store_init_labels(run.store, dataset, root, sequence, init_path, init_run)
             if adapt:
                 work_dir = run.settings.scratch_dir
                 source = labelled or simulated_dataset(run.store, work_dir, sim_sequences, sim_frames, seed)
-                semim(source, dataset, preset, {**(config or {}), "mode": "offline"},
+                # Adapt to the objects the sequence has, unless the config names the categories.
+                trained = [c for c in categories if c in CATEGORIES]
+                if not trained and "categories" not in (config or {}):
+                    raise InputError(init_path, f"no object of {', '.join(CATEGORIES)} to adapt to")
+                overrides = {"categories": trained, **(config or {}), "mode": "offline"}
+                semim(source, dataset, preset, overrides,
                       unlabelled_sequences=[sequence], init_run_id=init_run, to_end=True,
                       pretrained_model=model_id, keyframes=keyframes, label_to_end=to_end,
                       run_id=semim_run, store_root=store_root)  # fmt: skip

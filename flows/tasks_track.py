@@ -3,9 +3,11 @@
 Without keyframes each object is followed from its first box over its labelled span (to the
 sequence's last frame with ``to_end``), the single-object-tracking protocol. With keyframes K
 the boxes of every K-th labelled frame of each track (counting from its first) and its last
-labelled box are kept exactly and every frame between them is filled by tracking forward and
-backward (autolabel.refine.keyframes.fill_gaps_many, all tracks at once); ``to_end`` then also follows the object from
-its last keyframe to the sequence's end. Boxes: (x, y, z, w, l, h, yaw), LiDAR frame, metres.
+labelled box are kept exactly and every frame between them is filled by registering the two
+keyframes' points forward and backward from the interpolated pose
+(autolabel.refine.registration_fill: on the simulated benchmark it beats both interpolation and
+the cpu-trained tracker's own forward-backward fill); ``to_end`` then also follows the object
+from its last keyframe to the sequence's end with the tracker. Boxes: (x, y, z, w, l, h, yaw), LiDAR frame, metres.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from autolabel.data.types import LabelledSequence, Sequence, Track
 from autolabel.errors import InputError
 from autolabel.metrics import aggregate, evaluate_predicted_track, report_to_dict
 from autolabel.network_tracker import NetworkTracker
-from autolabel.refine.keyframes import fill_gaps_many, keyframe_track
+from autolabel.refine.keyframes import keyframe_track
+from autolabel.refine.registration_fill import fill_by_registration
 from autolabel.tracking import Tracker, TrackingConfig, TrackRequest, track
 from autolabel.train.checkpoint import load_checkpoint
 from flows.tasks_store import read_init_tracks
@@ -82,7 +85,7 @@ def label_sequence(
         ]  # fmt: skip
         return track(requests, tracker, config, progress=False) if requests else []
     keyed = [replace(keyframe_track(t, keyframes), run_id=None, model_id=None) for t in init]
-    filled = fill_gaps_many(sequence, keyed, tracker, config)
+    filled = [fill_by_registration(sequence, keys) for keys in keyed]
     return _continue_to_end(sequence, filled, tracker, config) if to_end else filled
 
 

@@ -2,9 +2,11 @@
 
     L_semi = L_forward + alpha * mean L_cycle
 
-L_forward is the supervised criterion (eq. loss_full) on the whole mixed batch with per-sample
-weights (1 for labelled pairs, lambda for pseudo-labelled ones, ``TrainingTargets.weight``),
-i.e. eq. (loss_forward) up to the normalisation by the batch instead of by each set's size.
+L_forward is eq. (loss_forward): the supervised criterion (eq. loss_full) averaged over the
+batch's labelled pairs, plus lambda times its average over the batch's pseudo-labelled pairs
+(``per_set_weights``). Each set is averaged on its own, as in the paper: at a low label ratio
+the few labelled pairs of a batch keep their full weight instead of being outnumbered by
+pseudo-labelled ones (averaged over the whole batch, 1 labelled pair in 20 would weigh 1/20).
 L_cycle (autolabel.semi.cycle_loss) is averaged over the batch's cycle samples, the
 unlabelled pairs that delete-cut-paste left alone: the training pass's prediction for them is
 the forward half, and the backward half runs with BatchNorm's running statistics (see
@@ -16,7 +18,7 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import nn
@@ -50,6 +52,16 @@ class MixedEpochStats(EpochStats):
     unlabelled_samples: int = 0
 
 
+def per_set_weights(weight: torch.Tensor, unlabelled: torch.Tensor) -> torch.Tensor:
+    """(B,) sample weights (1 or lambda), (B,) bool -> (B,) weights w' with sum_i w'_i L_i / B equal to
+    mean over labelled L_i + lambda * mean over pseudo-labelled L_i (a set absent from the batch adds 0)."""
+    batch = weight.numel()
+    n_unlabelled = unlabelled.sum()
+    n_labelled = batch - n_unlabelled
+    scale = torch.where(unlabelled, batch / n_unlabelled.clamp_min(1), batch / n_labelled.clamp_min(1))
+    return weight * scale.to(weight.dtype)
+
+
 def semim_loss(
     network: nn.Module,
     criterion: TrackingCriterion,
@@ -69,7 +81,8 @@ def semim_loss(
     autocast = {"dtype": amp_dtype or torch.float32, "enabled": amp_dtype is not None}
     with torch.autocast(device_type, **autocast):
         output = network(batch.inputs)
-    terms = criterion(float32_output(output), batch.targets, batch.inputs.valid)
+    targets = replace(batch.targets, weight=per_set_weights(batch.targets.weight, batch.unlabelled))
+    terms = criterion(float32_output(output), targets, batch.inputs.valid)
     terms["forward"] = terms["loss"]
     if cycle_weight > 0 and len(batch.cycle_start_points) >= MIN_CYCLE_SAMPLES:
         generator = torch.Generator().manual_seed(batch.cycle_seed)

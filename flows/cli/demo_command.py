@@ -1,51 +1,61 @@
-"""`autolabel demo`: the main job end to end on embedded defaults, sized for a 2-core laptop.
+"""`autolabel demo`: the whole SEMIM job end to end on embedded defaults, sized for a 2-core laptop.
 
     autolabel demo --root data/demo
 
-1. simulate a small KITTI-layout dataset (training sequences and one held-out test sequence);
-2. ingest it into the local Parquet store (ROOT/store);
-3. train M²-Track with the `cpu` preset on the training sequences;
-4. track every object of the test sequence from its first box with M²-Track and with the
-   zero-motion and ICP baselines, print the One Pass Evaluation table and plot the curves;
-5. store M²-Track's boxes as an `auto` run of the test sequence and say where everything is.
+1. simulate three small KITTI-layout sets: labelled, unlabelled (only each object's first box
+   is used) and a held-out test set;
+2. ingest them into the local Parquet store (ROOT/store) as datasets demo-labelled,
+   demo-unlabelled and demo-test;
+3. run the ``semim`` flow (Prefect's temporary server, nothing to set up) with the ``cpu``
+   preset in offline mode: pre-train on the labelled set, pseudo-label the unlabelled set,
+   train a new model on both, then auto-label the unlabelled set with it;
+4. run the ``evaluate`` flow for the pre-trained and the SEMIM model on the unlabelled set
+   (how good the auto-labels are) and on the held-out test set, and print the table;
+5. say where the labels, the models and the runs are, and how to look at them.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import typer
 from tqdm import tqdm
 
-from autolabel.baselines import IcpTracker, ZeroMotionTracker
-from autolabel.data.kitti import read_kitti_sequence
-from autolabel.metrics import format_comparison, plot_curves
-from autolabel.model.config import model_preset
-from autolabel.network_tracker import NetworkTracker
 from autolabel.sim.simulate import simulate_dataset
-from autolabel.tracking import TrackingConfig, track
-from autolabel.train.config import train_preset
-from autolabel.train.engine import evaluate_tracker, score_predictions, tracking_requests
-from autolabel.train.trainer import train
-from storage.connection import connect
 from storage.ingest import ingest_kitti
 from storage.layout import Store, open_store
-from storage.tracks import read_tracks, write_tracks
 
-DATASET = "demo-sim"
+LABELLED, UNLABELLED, TEST = "demo-labelled", "demo-unlabelled", "demo-test"
+CATEGORY = "Car"
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Sizes of the demo; the defaults finish in a few minutes on 2 cores."""
+    """Sizes of the demo; the defaults finish in about ten minutes on 2 cores."""
 
-    train_sequences: int = 3
-    frames: int = 60
-    epochs: int = 8
-    steps_per_epoch: int = 60
+    labelled_sequences: int = 2
+    unlabelled_sequences: int = 4
+    test_sequences: int = 2
+    frames: int = 50
+    epochs: int = 6
+    steps_per_epoch: int = 50
     seed: int = 0
+
+    def semim_overrides(self) -> dict[str, object]:
+        """SemimConfig overrides on top of the ``cpu`` preset: offline mode, Cars, shorter stages."""
+        return {
+            "mode": "offline",
+            "categories": [CATEGORY],
+            "pretrain_epochs": self.epochs,
+            "mixed_epochs": self.epochs,
+            "train": {
+                "max_steps_per_epoch": self.steps_per_epoch,
+                "lr_decay_epochs": max(1, self.epochs * 2 // 3),
+                "seed": self.seed,
+            },
+        }
 
 
 def register(app: typer.Typer) -> None:
@@ -54,69 +64,72 @@ def register(app: typer.Typer) -> None:
 
 
 def demo(
-    root: Path = typer.Option(Path("data/demo"), "--root", help="Folder for the data, the store and the model."),
-    train_sequences: int = typer.Option(DemoConfig.train_sequences, min=1, help="Simulated training sequences."),
+    root: Path = typer.Option(Path("data/demo"), "--root", help="Folder for the data, the store and the models."),
+    labelled_sequences: int = typer.Option(DemoConfig.labelled_sequences, min=1, help="Simulated labelled sequences."),
+    unlabelled_sequences: int = typer.Option(DemoConfig.unlabelled_sequences, min=1, help="Simulated unlabelled ones."),
+    test_sequences: int = typer.Option(DemoConfig.test_sequences, min=1, help="Simulated held-out test sequences."),
     frames: int = typer.Option(DemoConfig.frames, min=5, help="Sweeps per simulated sequence."),
-    epochs: int = typer.Option(DemoConfig.epochs, min=1, help="Training epochs (cpu preset)."),
+    epochs: int = typer.Option(DemoConfig.epochs, min=1, help="Epochs of each SEMIM stage (cpu preset)."),
     steps_per_epoch: int = typer.Option(DemoConfig.steps_per_epoch, min=1, help="Optimiser steps per epoch."),
     seed: int = typer.Option(DemoConfig.seed, help="Seed of the simulation and the training."),
 ) -> None:
-    """Simulate, ingest, train M²-Track (cpu preset), track a held-out sequence, evaluate, store."""
-    config = DemoConfig(train_sequences, frames, epochs, steps_per_epoch, seed)
+    """Simulate labelled + unlabelled data, run SEMIM (cpu preset), auto-label, evaluate, store."""
+    from flows.evaluate import evaluate  # imported here: Prefect and the flows load in seconds
+    from flows.semim import semim
+
+    config = DemoConfig(labelled_sequences, unlabelled_sequences, test_sequences, frames, epochs, steps_per_epoch,
+                        seed)  # fmt: skip
     started = time.perf_counter()
-    kitti_root = root / "kitti"
-    names = simulate_step(kitti_root, config)
     store = open_store(root / "store")
-    summary = ingest_step(store, kitti_root)
-    typer.echo(summary)
+    for dataset, count, offset in (
+        (LABELLED, config.labelled_sequences, 0),
+        (UNLABELLED, config.unlabelled_sequences, 1),
+        (TEST, config.test_sequences, 2),
+    ):
+        folder = root / "kitti" / dataset
+        simulate_step(folder, count, config.frames, config.seed * 10 + offset, dataset)
+        typer.echo(ingest_step(store, folder, dataset))
 
-    train_names, test_name = names[:-1], names[-1]
-    labelled = [read_kitti_sequence(kitti_root, name) for name in train_names]
-    test = read_kitti_sequence(kitti_root, test_name)
-    checkpoint = root / "models" / "m2track-cpu.ckpt"
-    result = train(
-        labelled, "all", model_preset("cpu"),
-        replace(train_preset("cpu"), epochs=config.epochs, lr_decay_epochs=max(1, config.epochs * 2 // 3),
-                max_steps_per_epoch=config.steps_per_epoch, seed=config.seed),
-        checkpoint,
-    )  # fmt: skip
-    search = replace(train_preset("cpu").search, n_prev=result.model.config.points_per_frame,
-                     n_cur=result.model.config.points_per_frame)  # fmt: skip
-    m2track = NetworkTracker(result.model, search)
+    run_id = f"demo-semim-{config.seed}"
+    result = semim(LABELLED, UNLABELLED, "cpu", config.semim_overrides(), run_id=run_id,
+                   store_root=str(store.root))  # fmt: skip
+    rows: dict[str, dict[str, dict[str, float]]] = {}
+    for name, model_id in (("pre-trained (supervised)", result.pretrained_model), ("SEMIM", result.model_id)):
+        for dataset in (UNLABELLED, TEST):
+            evaluation = evaluate(dataset, model_id=model_id, category=CATEGORY,
+                                  run_id=f"{run_id}-eval-{dataset}-{model_id}", store_root=str(store.root))  # fmt: skip
+            rows.setdefault(name, {})[dataset] = evaluation.metrics
 
-    reports = {
-        "zero motion": evaluate_tracker(ZeroMotionTracker(), [test]),
-        "ICP": evaluate_tracker(IcpTracker(), [test]),
-    }
-    requests = tracking_requests([test])
-    predicted = track(requests, m2track, TrackingConfig(), progress=True)
-    reports["M²-Track (cpu)"] = score_predictions([test], requests, predicted)
-    typer.echo(f"\nOne Pass Evaluation on held-out sequence {test_name} ({DATASET}):")
-    typer.echo(format_comparison(reports))
-    plot = plot_curves(reports["M²-Track (cpu)"], root / "m2track-curves.png")
-
-    run_id = f"demo-{config.seed}"
-    write_tracks(store, DATASET, test_name, predicted, run_id, source="auto", model_id=checkpoint.stem)
-    stored = read_tracks(connect(store), DATASET, test_name, source="auto", run_id=run_id)
+    typer.echo(f"\nOne Pass Evaluation of {CATEGORY}s (success / precision), models of SEMIM run {run_id!r}:")
+    typer.echo(format_rows(rows, [UNLABELLED, TEST]))
     typer.echo(
-        f"\nstored {sum(len(t) for t in stored)} auto-labelled boxes of {len(stored)} tracks as run "
-        f"{run_id!r} in {store.root} (dataset {DATASET!r}, sequence {test_name!r})\n"
-        f"model: {checkpoint}   training log: {result.log}   curves: {plot}\n"
-        f"review in Foxglove: autolabel export-mcap --data {kitti_root} --sequence {test_name} "
+        f"\nauto-labels of {UNLABELLED}: run {result.label_run_id!r} in {store.root} "
+        f"(source 'auto', model {result.model_id!r}); pseudo labels: run {result.pseudo_run_id!r}\n"
+        f"models: pre-trained {result.pretrained_model!r}, SEMIM {result.model_id!r} (autolabel models table)\n"
+        f"serve them: autolabel serve --store {store.root}   (GET /sequences/{UNLABELLED}:0000/tracks)\n"
+        f"review in Foxglove: autolabel export-mcap --data {root / 'kitti' / UNLABELLED} --sequence 0000 "
         f"--out {root / 'review.mcap'}\n"
         f"done in {time.perf_counter() - started:.0f} s"
     )
 
 
-def simulate_step(kitti_root: Path, config: DemoConfig) -> list[str]:
-    """Simulate ``train_sequences`` + 1 sequences (the last is held out for testing)."""
-    n = config.train_sequences + 1
-    with tqdm(total=n * config.frames, desc="simulate", unit="sweep") as bar:
-        return simulate_dataset(
-            kitti_root, n, config.frames, config.seed, on_frame=lambda _s, _f: bar.update(1)
-        )
+def format_rows(rows: dict[str, dict[str, dict[str, float]]], datasets: list[str]) -> str:
+    """A fixed-width table: one row per model, one success / precision column per dataset."""
+    width = max(len(name) for name in rows) + 2
+    header = "model".ljust(width) + "".join(f"{d:>24}" for d in datasets)
+    lines = [header, "-" * len(header)]
+    for name, by_dataset in rows.items():
+        cells = "".join(f"{m['success']:>12.1f} / {m['precision']:<9.1f}" for m in (by_dataset[d] for d in datasets))
+        lines.append(name.ljust(width) + cells)
+    return "\n".join(lines)
 
 
-def ingest_step(store: Store, kitti_root: Path) -> str:
+def simulate_step(folder: Path, sequences: int, frames: int, seed: int, dataset: str) -> list[str]:
+    """Simulate ``sequences`` sequences of ``frames`` sweeps into ``folder`` (kept when already there)."""
+    with tqdm(total=sequences * frames, desc=f"simulate {dataset}", unit="sweep") as bar:
+        return simulate_dataset(folder, sequences, frames, seed, on_frame=lambda _s, _f: bar.update(1))
+
+
+def ingest_step(store: Store, folder: Path, dataset: str) -> str:
     """Ingest the simulated root; re-running the demo finds it unchanged and adds nothing."""
-    return ingest_kitti(store, kitti_root, DATASET, replace=True).describe()
+    return ingest_kitti(store, folder, dataset, replace=True).describe()

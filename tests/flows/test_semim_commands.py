@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 import flows.cli
 from autolabel.data.kitti import read_calib, read_labels
+from autolabel.train.checkpoint import load_checkpoint
 from flows.cli import semim_commands
 from storage.connection import connect
 from storage.datasets import list_datasets
@@ -100,6 +101,9 @@ def test_adapt_a_model_to_a_kitti_sequence_on_generated_simulated_data(
     assert adapted.parent == semim_model  # started from --model: no pre-training
     assert adapted.datasets[0] == "sim-s0-1x12" and "sim-s0-1x12" in {d.name for d in list_datasets(connect(store))}
     assert read_run(store, "cli-adapt.semim.pretrain") is None
+    # Adapted to the categories of the init labels (not only SEMIM's default, Cars).
+    semim_config = load_checkpoint(adapted.checkpoint).meta.provenance["semim_config"]
+    assert list(semim_config["categories"]) == sorted({t.category for t in init_tracks})
     assert f"labels of run cli-adapt.semim.label (model {adapted.model_id})" in out
 
 

@@ -14,7 +14,7 @@ from autolabel.model.build import build_model
 from autolabel.model.config import model_preset
 from autolabel.model.inputs import ModelInputs, TrackerOutput
 from autolabel.search_region import SearchRegionConfig
-from autolabel.semi.cycle_loss import cycle_box_loss, cycle_consistency
+from autolabel.semi.cycle_loss import batch_norm_frozen, cycle_box_loss, cycle_consistency
 
 N_POINTS = 64  # object points per frame = points sampled per frame, so every point is used once
 SEARCH = SearchRegionConfig(n_prev=N_POINTS, n_cur=N_POINTS)
@@ -130,3 +130,53 @@ def test_cycle_loss_back_propagates_into_m2track() -> None:
     grads = [p.grad for p in network.parameters() if p.requires_grad]
     assert all(g is not None and torch.all(torch.isfinite(g)) for g in grads)
     assert sum(float(g.abs().sum()) for g in grads) > 0
+
+
+def _m2track_pair_batch(n: int) -> tuple[torch.nn.Module, SearchRegionConfig, list, list, torch.Tensor]:
+    config = replace(model_preset("cpu", "m2track"), points_per_frame=128)
+    torch.manual_seed(0)
+    network = build_model(config).train()
+    search = SearchRegionConfig(n_prev=config.points_per_frame, n_cur=config.points_per_frame)
+    rng = np.random.default_rng(3)
+    ground = torch.from_numpy(
+        np.column_stack([rng.uniform(0, 30, (800, 2)) - [0, 15], np.full(800, -1.7), np.zeros(800)]).astype(np.float32)
+    )
+    start_points, other_points, start = two_frames()
+    boxes = start.repeat(n, 1)
+    boxes[:, 6] += torch.linspace(0.0, 0.05, n, dtype=boxes.dtype)  # nearly alike samples: tiny batch variance
+    return network, search, [torch.cat([start_points[0], ground])] * n, [torch.cat([other_points[0], ground])] * n, boxes
+
+
+def _grad_norm(network: torch.nn.Module) -> float:
+    return float(torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in network.parameters() if p.grad is not None])))
+
+
+def test_frozen_batch_norm_keeps_the_cycle_gradient_of_two_samples_small_and_the_statistics_unchanged() -> None:
+    """BatchNorm over 2 nearly alike cycle samples divides by a tiny batch variance: the gradient explodes."""
+    network, search, first, second, boxes = _m2track_pair_batch(2)
+    result = cycle_consistency(network, first, second, boxes, search, torch.Generator().manual_seed(0))
+    result.loss.backward()
+    batch_statistics = _grad_norm(network)
+
+    network.zero_grad()
+    norms = [m for m in network.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    before = [m.running_mean.clone() for m in norms]
+    with batch_norm_frozen(network):
+        assert not any(m.training for m in norms) and network.training  # only the norms change mode
+        frozen = cycle_consistency(network, first, second, boxes, search, torch.Generator().manual_seed(0))
+    frozen.loss.backward()
+    assert all(m.training for m in norms)
+    assert all(torch.equal(b, m.running_mean) for b, m in zip(before, norms, strict=True))
+    assert np.isfinite(_grad_norm(network)) and _grad_norm(network) * 100 < batch_statistics
+
+
+def test_a_given_forward_pose_replaces_the_forward_pass() -> None:
+    """Every point is used once (N_POINTS per frame), so the passes see the same points in any order."""
+    start_points, other_points, start = two_frames()
+    network = CentroidPoseNet(0.8)
+    full = cycle_consistency(network, start_points, other_points, start, SEARCH)
+    forward_pose = torch.cat([0.8 * torch.tensor(MOTION[None], dtype=torch.float32), torch.zeros(1, 1)], dim=1)
+    given = cycle_consistency(network, start_points, other_points, start, SEARCH, forward_pose=forward_pose)
+    assert given.loss.item() == pytest.approx(full.loss.item(), rel=1e-4)
+    with pytest.raises(ValueError, match="forward_pose"):
+        cycle_consistency(network, start_points, other_points, start, SEARCH, forward_pose=torch.zeros(2, 4))

@@ -17,7 +17,7 @@ from autolabel.search_region import SearchRegionConfig
 from autolabel.semi.config import SemimConfig, semim_preset
 from autolabel.semi.delete_cut_paste import MotionAugmentConfig
 from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset, pseudo_pair_specs
-from autolabel.semi.mixed_epoch import semim_loss, train_mixed_epoch
+from autolabel.semi.mixed_epoch import per_set_weights, semim_loss, train_mixed_epoch
 from autolabel.semi.mixed_training import MIXED_LOG_COLUMNS, mixed_train
 from autolabel.train.augment import AugmentConfig
 from autolabel.train.checkpoint import load_checkpoint
@@ -60,8 +60,17 @@ def test_semim_loss_adds_a_differentiable_cycle_term(scenes, one_thread: None) -
     terms = semim_loss(model, criterion, batch, cycle_weight=0.1, search=SEARCH)
     assert torch.isfinite(terms["loss"]) and terms["cycle"].item() > 0
     torch.testing.assert_close(terms["loss"], terms["forward"] + 0.1 * terms["cycle"])
-    torch.testing.assert_close(terms["forward"], criterion(model(batch.inputs), batch.targets, batch.inputs.valid)[
-        "loss"], rtol=1e-5, atol=1e-6)  # fmt: skip
+    # Eq. (loss_forward): the labelled pairs' mean loss + lambda * the pseudo-labelled pairs' mean loss.
+    output, size = model(batch.inputs), batch.unlabelled.numel()
+    n_unlabelled = int(batch.unlabelled.sum())
+    assert 0 < n_unlabelled < size
+
+    def mean_over(mask: torch.Tensor) -> torch.Tensor:
+        only = replace(batch.targets, weight=mask.float())
+        return criterion(output, only, batch.inputs.valid)["loss"] * size / int(mask.sum())
+
+    expected = mean_over(~batch.unlabelled) + TINY.unlabelled_weight * mean_over(batch.unlabelled)
+    torch.testing.assert_close(terms["forward"], expected, rtol=1e-5, atol=1e-6)
 
     model.zero_grad()
     terms["cycle"].backward()  # the cycle term alone reaches every stage of the network
@@ -71,6 +80,15 @@ def test_semim_loss_adds_a_differentiable_cycle_term(scenes, one_thread: None) -
 
     no_cycle = semim_loss(model, criterion, batch, cycle_weight=0.0, search=SEARCH)
     assert "cycle" not in no_cycle and no_cycle["loss"] is no_cycle["forward"]
+
+
+def test_per_set_weights_average_each_set_on_its_own() -> None:
+    weight = torch.tensor([1.0, 1.0, 0.1, 0.1, 0.1, 0.1])
+    unlabelled = torch.tensor([False, False, True, True, True, True])
+    torch.testing.assert_close(per_set_weights(weight, unlabelled), torch.tensor([3.0, 3.0, 0.15, 0.15, 0.15, 0.15]))
+    torch.testing.assert_close(per_set_weights(torch.ones(4), torch.zeros(4, dtype=torch.bool)), torch.ones(4))
+    only_pseudo = per_set_weights(torch.full((4,), 0.1), torch.ones(4, dtype=torch.bool))
+    torch.testing.assert_close(only_pseudo, torch.full((4,), 0.1))
 
 
 class _RecordingAdam(torch.optim.Adam):

@@ -1,0 +1,54 @@
+"""`autolabel demo`, the whole SEMIM job, at the smallest sizes, under Prefect's harness."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+import flows.cli
+from storage.connection import connect
+from storage.layout import open_store
+from storage.models import get_model
+from storage.runs import read_run
+from storage.tracks import read_tracks
+
+TINY = ["--labelled-sequences", "1", "--unlabelled-sequences", "1", "--test-sequences", "1", "--frames", "10",
+        "--epochs", "1", "--steps-per-epoch", "2"]  # fmt: skip
+
+
+def _scores(out: str) -> dict[str, list[float]]:
+    """The table rows: model -> [success, precision] per dataset column."""
+    rows = {}
+    for name in ("pre-trained (supervised)", "SEMIM"):
+        line = next(line for line in out.splitlines() if line.startswith(name + " "))
+        rows[name] = [float(x) for x in re.findall(r"\d+\.\d", line[len(name) :])]
+    return rows
+
+
+def test_demo_runs_semim_labels_the_unlabelled_set_and_reruns_idempotently(
+    prefect_harness: None, tmp_path: Path
+) -> None:
+    import prefect.main  # noqa: F401  (bind Prefect's log handler before CliRunner swaps stderr)
+
+    app, runner = flows.cli.build_app(), CliRunner()
+    first = runner.invoke(app, ["demo", "--root", str(tmp_path), *TINY])
+    assert first.exit_code == 0, first.output
+    scores = _scores(first.stdout)
+    assert all(len(v) == 4 and all(0 <= x <= 100 for x in v) for v in scores.values())
+    assert "auto-labels of demo-unlabelled: run 'demo-semim-0.label'" in first.stdout
+
+    store = open_store(tmp_path / "store")
+    assert read_run(store, "demo-semim-0").status == "completed"
+    assert get_model(store, "demo-semim-0.mixed").parent == "demo-semim-0.pretrain"
+    gt = read_tracks(connect(store), "demo-unlabelled", "0000", source="ground_truth")
+    labels = read_tracks(connect(store), "demo-unlabelled", "0000", run_id="demo-semim-0.label")
+    assert {t.track_id for t in gt if t.category == "Car"} <= {t.track_id for t in labels}
+    assert labels and all(t.source == "auto" and t.model_id == "demo-semim-0.mixed" for t in labels)
+
+    again = runner.invoke(app, ["demo", "--root", str(tmp_path), *TINY])
+    assert again.exit_code == 0, again.output
+    assert _scores(again.stdout) == scores  # the completed runs answer from the store
+    relabelled = read_tracks(connect(store), "demo-unlabelled", "0000", run_id="demo-semim-0.label")
+    assert len(relabelled) == len(labels)  # nothing duplicated
