@@ -87,6 +87,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=480, help="optimiser steps of every training stage")
     parser.add_argument("--max-steps-per-epoch", type=int, default=60)
     parser.add_argument("--ablation-ratio", type=float, default=0.2, help="ratio of the ablation; 0: none")
+    parser.add_argument("--variants", nargs="+", default=list(ABLATION), choices=list(ABLATION),
+                        help="ablation variants to train at --ablation-ratio (the others are scored when trained)")
+    parser.add_argument("--skip-full", action="store_true", help="leave out supervised training at 100 %%")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -109,7 +112,7 @@ def main() -> None:
         finished(path).touch()  # a stage killed half-way leaves a checkpoint, but no marker
         return path
 
-    for ratio in [*args.ratios, 1.0]:
+    for ratio in args.ratios if args.skip_full else [*args.ratios, 1.0]:
         n_labelled = max(1, math.ceil(ratio * len(train_set) - 1e-9))
         labelled, rest = train_set[:n_labelled], train_set[n_labelled:]
         tag = f"{round(ratio * 100)}%"
@@ -130,14 +133,16 @@ def main() -> None:
         mixed_config = stage_config(base, labelled + pseudo, args.steps, args.max_steps_per_epoch)
         variants = ABLATION if math.isclose(ratio, args.ablation_ratio) else {"SEMIM (both)": ABLATION["SEMIM (both)"]}
         for name, parts in variants.items():
+            slug = name.split(" (")[0].replace("+ ", "plus-").replace(" ", "-")
+            path = folder / f"mixed-{slug}.pt"
+            if name not in args.variants and not finished(path).is_file():
+                continue  # left to another process (see --variants)
             variant = replace(
                 mixed_config,
                 cycle_weight=mixed_config.cycle_weight if parts["cycle"] else 0.0,
                 motion_augment=replace(mixed_config.motion_augment,
                                        probability=mixed_config.motion_augment.probability if parts["dcp"] else 0.0),
             )  # fmt: skip
-            slug = name.split(" (")[0].replace("+ ", "plus-").replace(" ", "-")
-            path = folder / f"mixed-{slug}.pt"
             if not finished(path).is_file():
                 timed(f"{name} {tag}", mixed_train, labelled, pseudo, variant, path, supervised, progress=False)
             report = score(path, test_set)
@@ -158,7 +163,7 @@ def main() -> None:
     if ablation:
         table += f"\n\nAblation at {round(args.ablation_ratio * 100)}% labelled:\n" + format_comparison(ablation)
     print(table)
-    if ablation:
+    if "SEMIM (both)" in ablation:
         plot_curves(ablation["SEMIM (both)"], args.out / "semim-curves.png")
     summary = {
         "settings": vars(args) | {"out": str(args.out)},

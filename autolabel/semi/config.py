@@ -43,6 +43,9 @@ class SemimConfig:
         as destination boxes and another track as source (the GT-based variant, Sec. 5.4.4).
     labelled_cycle: also add the cycle loss of labelled pairs (Sec. 5.4.4); off in SEMIM,
         where only unlabelled pairs that delete-cut-paste left alone enter the cycle loss.
+    labelled_fraction: the share of each mixed-training batch drawn from the labelled pairs
+        (autolabel.semi.balanced_batches; the paper's separate means of the two sets); None:
+        batches drawn uniformly from both sets, in their natural proportion.
     grad_clip_norm: the mixed stage clips the global gradient norm at this value (paper: 1,
         against exploding gradients of the cycle); None: no clipping. The pre-training stage
         keeps ``train.grad_clip_norm``.
@@ -63,6 +66,7 @@ class SemimConfig:
     motion_augment: MotionAugmentConfig = field(default_factory=MotionAugmentConfig)
     gt_motion_augment: bool = False
     labelled_cycle: bool = False
+    labelled_fraction: float | None = 0.5
     grad_clip_norm: float | None = 1.0
     cycle_reach_m: float = 2.0
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -84,6 +88,8 @@ class SemimConfig:
         for name in ("unlabelled_weight", "cycle_weight", "cycle_reach_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"SemimConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.labelled_fraction is not None and not 0 < self.labelled_fraction < 1:
+            raise ConfigError(f"SemimConfig.labelled_fraction must be in (0, 1) or None, got {self.labelled_fraction}")
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
             raise ConfigError(f"SemimConfig.grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
 

@@ -1,11 +1,12 @@
 """SEMIM's mixed-training stage: a new tracker trained from scratch on labelled + pseudo labels.
 
 The supervised trainer's loop (autolabel.train.trainer) with SEMIM's pieces swapped in: the
-MixedPairDataset (pseudo pairs weighted lambda, delete-cut-paste with probability p), the
-MixedCollator and ``train_mixed_epoch`` (L_forward + alpha * mean L_cycle, gradient norm
-clipped). One process (no torchrun: the cycle runs the network twice per step). Rank-free
-logging: one CSV row per epoch, and a checkpoint (autolabel.train.checkpoint) that records
-both data sets' pair ids, the SEMIM round, the parent (pre-trained) model and the SEMIM config.
+MixedPairDataset (pseudo pairs weighted lambda, delete-cut-paste with probability p), batches
+with a fixed labelled share (BalancedBatchSampler), the MixedCollator and ``train_mixed_epoch``
+(L_forward + alpha * mean L_cycle, gradient norm clipped). One process (no torchrun: the cycle
+runs the network twice per step). Rank-free logging: one CSV row per epoch, and a checkpoint
+(autolabel.train.checkpoint) that records both data sets' pair ids, the SEMIM round, the parent
+(pre-trained) model and the SEMIM config.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from autolabel.config import config_to_dict
@@ -27,6 +29,7 @@ from autolabel.errors import InputError
 from autolabel.metrics import OPEReport
 from autolabel.model.build import build_criterion, build_model
 from autolabel.model.config import ModelConfig
+from autolabel.semi.balanced_batches import BalancedBatchSampler
 from autolabel.semi.config import SemimConfig
 from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset, pseudo_pair_specs
 from autolabel.semi.mixed_epoch import MixedEpochStats, train_mixed_epoch
@@ -143,7 +146,13 @@ def mixed_train(
                 gt_motion_augment=semim_config.gt_motion_augment, labelled_cycle=semim_config.labelled_cycle,
                 cycle_reach=semim_config.cycle_reach_m, seed=config.seed, min_ref_points=config.pairs.min_prev_points,
             )  # fmt: skip
-            loader, sampler = make_loader(dataset, MixedCollator(config.search), config, context)  # type: ignore[arg-type]
+            if semim_config.labelled_fraction is None:
+                loader, sampler = make_loader(dataset, MixedCollator(config.search), config, context)  # type: ignore[arg-type]
+            else:
+                sampler = BalancedBatchSampler(len(labelled_specs), len(pseudo_specs), config.batch_size,
+                                               semim_config.labelled_fraction, config.seed)  # fmt: skip
+                loader = DataLoader(dataset, batch_sampler=sampler, collate_fn=MixedCollator(config.search),
+                                    num_workers=config.num_workers, pin_memory=device.type == "cuda")  # fmt: skip
             data = TrainingData.from_specs(labelled_specs + pseudo_specs, categories)
             provenance: dict[str, Any] = {
                 "stage": PROVENANCE_STAGE,

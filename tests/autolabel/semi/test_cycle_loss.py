@@ -144,11 +144,13 @@ def _m2track_pair_batch(n: int) -> tuple[torch.nn.Module, SearchRegionConfig, li
     start_points, other_points, start = two_frames()
     boxes = start.repeat(n, 1)
     boxes[:, 6] += torch.linspace(0.0, 0.05, n, dtype=boxes.dtype)  # nearly alike samples: tiny batch variance
-    return network, search, [torch.cat([start_points[0], ground])] * n, [torch.cat([other_points[0], ground])] * n, boxes
+    first, second = [torch.cat([start_points[0], ground])] * n, [torch.cat([other_points[0], ground])] * n
+    return network, search, first, second, boxes
 
 
 def _grad_norm(network: torch.nn.Module) -> float:
-    return float(torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in network.parameters() if p.grad is not None])))
+    norms = [p.grad.norm() for p in network.parameters() if p.grad is not None]
+    return float(torch.linalg.vector_norm(torch.stack(norms)))
 
 
 def test_frozen_batch_norm_keeps_the_cycle_gradient_of_two_samples_small_and_the_statistics_unchanged() -> None:
