@@ -194,12 +194,20 @@ def _fused_track(keyframes: Track, runs: list[Track], n_frames: int) -> Track:
         forward_boxes, forward_conf, backward_boxes, backward_conf, forward_distance, backward_distance, fixed
     )
     boxes[fixed] = keyframes.boxes  # exactly the labelled boxes, whatever the tracker returned there
+    return filled_track(keyframes, frames, boxes, confidence, fixed)
+
+
+def filled_track(
+    keyframes: Track, frames: np.ndarray, boxes: np.ndarray, scores: np.ndarray, fixed: np.ndarray
+) -> Track:
+    """The "auto" track of a filled keyframe track: (T,) frames, (T, 7) boxes, (T,) scores, (T,) bool
+    keyframe flags (``extras["keyframe"]``); id, category and provenance from ``keyframes``."""
     return Track(
         track_id=keyframes.track_id,
         category=keyframes.category,
         frames=frames,
         boxes=boxes,
-        scores=confidence,
+        scores=scores,
         source="auto",
         run_id=keyframes.run_id,
         model_id=keyframes.model_id,

@@ -32,7 +32,7 @@ import numpy as np
 from autolabel.baselines import IcpConfig, register_yaw_icp
 from autolabel.data.types import Sequence, Track
 from autolabel.geometry import apply_rtm, world_to_box, wrap_angle
-from autolabel.refine.keyframes import interpolate_between_keyframes
+from autolabel.refine.keyframes import filled_track, interpolate_between_keyframes
 
 
 @dataclass(frozen=True)
@@ -143,14 +143,4 @@ def fill_by_registration(sequence: Sequence, keyframes: Track, config: Registrat
             fused_sigma = np.sqrt(sigma_c**2 * sigma_r**2 / (sigma_c**2 + sigma_r**2))
             scores[row] = float(np.exp(-fused_sigma / 0.3))
     boxes[fixed] = key_boxes  # exactly the labelled boxes
-    return Track(
-        track_id=keyframes.track_id,
-        category=keyframes.category,
-        frames=frames,
-        boxes=boxes,
-        scores=scores,
-        source="auto",
-        run_id=keyframes.run_id,
-        model_id=keyframes.model_id,
-        extras={"keyframe": fixed},
-    )
+    return filled_track(keyframes, frames, boxes, scores, fixed)
