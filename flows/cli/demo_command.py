@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,6 +75,7 @@ def demo(
     seed: int = typer.Option(DemoConfig.seed, help="Seed of the simulation and the training."),
 ) -> None:
     """Simulate labelled + unlabelled data, run SEMIM (cpu preset), auto-label, evaluate, store."""
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")  # offline: no telemetry attempts
     from flows.evaluate import evaluate  # imported here: Prefect and the flows load in seconds
     from flows.semim import semim
 
@@ -125,7 +127,7 @@ def format_rows(rows: dict[str, dict[str, dict[str, float]]], datasets: list[str
 
 
 def simulate_step(folder: Path, sequences: int, frames: int, seed: int, dataset: str) -> list[str]:
-    """Simulate ``sequences`` sequences of ``frames`` sweeps into ``folder`` (kept when already there)."""
+    """Simulate ``sequences`` sequences of ``frames`` sweeps into ``folder`` (a re-run writes the same)."""
     with tqdm(total=sequences * frames, desc=f"simulate {dataset}", unit="sweep") as bar:
         return simulate_dataset(folder, sequences, frames, seed, on_frame=lambda _s, _f: bar.update(1))
 
