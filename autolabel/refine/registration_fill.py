@@ -59,8 +59,12 @@ class RegistrationFillConfig:
 
 def points_around(points: np.ndarray, box: np.ndarray, margin: float, ground_clearance: float) -> np.ndarray:
     """(N, C) sweep, (7,) box -> (M, 3) float64 points within ``margin`` of the box, in its frame, ground cut."""
-    local = world_to_box(points[:, :3].astype(np.float64), box)
     half = box[[4, 3, 5]] / 2  # l, w, h halves along the box's x, y, z
+    # An axis-aligned square around the centre holds the grown box whatever its yaw: only the
+    # points in it (a few thousand of a 100k-point sweep) are rotated into the box's frame.
+    reach = float(np.hypot(half[0] + margin, half[1] + margin)) + 1e-3
+    near = (np.abs(points[:, 0] - box[0]) <= reach) & (np.abs(points[:, 1] - box[1]) <= reach)
+    local = world_to_box(points[near, :3].astype(np.float64), box)
     keep = (np.abs(local[:, 0]) <= half[0] + margin) & (np.abs(local[:, 1]) <= half[1] + margin)
     keep &= (local[:, 2] <= half[2] + margin) & (local[:, 2] > -half[2] + ground_clearance)
     return local[keep]
