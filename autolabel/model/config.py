@@ -14,6 +14,7 @@ from typing import Literal
 from autolabel.errors import ConfigError
 
 ModelKind = Literal["m2track", "mvanilla"]
+BoxAwarePoints = Literal["target", "all"]
 MODEL_KINDS: tuple[str, ...] = ("m2track", "mvanilla")
 PRESETS: tuple[str, ...] = ("paper", "cpu")
 
@@ -31,6 +32,8 @@ class LossConfig:
         (0.5, 2.0) is the official implementation's value (targets are a small share of the region).
     huber_delta: where the Huber loss turns from quadratic to linear (metres / radians); 1 is the
         smooth-L1 of Faster R-CNN that the paper cites.
+    box_aware_points: which points' box-aware distances are regressed: "target" (the points
+        inside the ground-truth boxes, as BAT supervises its BoxCloud) or "all" valid points.
     """
 
     seg_weight: float = 0.1
@@ -39,6 +42,7 @@ class LossConfig:
     regression_weight: float = 1.0
     seg_class_weights: tuple[float, float] = (0.5, 2.0)
     huber_delta: float = 1.0
+    box_aware_points: BoxAwarePoints = "target"
 
     def __post_init__(self) -> None:
         weights = (self.seg_weight, self.motion_cls_weight, self.box_aware_weight, self.regression_weight)
@@ -50,6 +54,8 @@ class LossConfig:
             )
         if self.huber_delta <= 0:
             raise ConfigError(f"LossConfig.huber_delta must be > 0, got {self.huber_delta}")
+        if self.box_aware_points not in ("target", "all"):
+            raise ConfigError(f"LossConfig.box_aware_points: expected 'target' or 'all', got {self.box_aware_points!r}")
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,8 @@ class TrackingCriterion(nn.Module):
             per_sample["seg"] = self._segmentation(output.seg_logits, targets.seg_label, point_mask)
         if output.box_aware is not None:
             point_mask = _point_mask(valid, output.box_aware)
+            if self.config.box_aware_points == "target":
+                point_mask = point_mask * (targets.seg_label == 1).to(point_mask.dtype)
             huber = F.huber_loss(
                 output.box_aware, targets.box_aware, reduction="none", delta=self.config.huber_delta
             ).mean(dim=-1)

@@ -33,6 +33,7 @@ from autolabel.semi.balanced_batches import BalancedBatchSampler
 from autolabel.semi.config import SemimConfig
 from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset, pseudo_pair_specs
 from autolabel.semi.mixed_epoch import MixedEpochStats, train_mixed_epoch
+from autolabel.semi.pseudo_label import confident_prefixes
 from autolabel.train.checkpoint import TrainingData, save_checkpoint
 from autolabel.train.config import TrainConfig
 from autolabel.train.distributed import DistributedContext, resolve_device
@@ -135,6 +136,8 @@ def mixed_train(
         torch.set_num_threads(config.threads)
     try:
         with deterministic_mode(config.deterministic):
+            if semim_config.pseudo_min_confidence is not None:
+                pseudo_labelled = confident_prefixes(pseudo_labelled, semim_config.pseudo_min_confidence)
             labelled_specs = build_pair_specs(labelled, config.pairs)
             pseudo_specs = pseudo_pair_specs(pseudo_labelled, config.pairs, semim_config.unlabelled_weight)
             for name, specs in (("labelled", labelled_specs), ("pseudo-labelled", pseudo_specs)):

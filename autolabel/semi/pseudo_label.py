@@ -135,6 +135,29 @@ def pseudo_label(
     return labelled
 
 
+def confident_prefixes(sequences: SequenceABC[LabelledSequence], min_confidence: float) -> list[LabelledSequence]:
+    """Each pseudo track cut before its first frame scored below ``min_confidence``.
+
+    A tracker that loses its target rarely finds it again, and every later box of the track
+    is then a label of the background; the frames before the first low score are the ones
+    worth training on. The first box (the given one) is always kept; a track without scores
+    is kept whole. Tracks left with a single box give no training pair.
+    """
+    kept: list[LabelledSequence] = []
+    for labelled in sequences:
+        tracks = []
+        for t in labelled.tracks:
+            if t.scores is None or len(t) == 0:
+                tracks.append(t)
+                continue
+            low = np.flatnonzero(t.scores[1:] < min_confidence)
+            end = len(t) if len(low) == 0 else int(low[0]) + 1
+            extras = {name: values[:end] for name, values in t.extras.items()}
+            tracks.append(replace(t, frames=t.frames[:end], boxes=t.boxes[:end], scores=t.scores[:end], extras=extras))
+        kept.append(LabelledSequence(labelled.sequence, tuple(tracks)))
+    return kept
+
+
 def label_statistics(sequences: SequenceABC[LabelledSequence]) -> dict[str, float]:
     """Counts and the mean per-frame confidence of some (pseudo) labels, for reports."""
     tracks = [t for s in sequences for t in s.tracks]

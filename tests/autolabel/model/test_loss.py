@@ -149,3 +149,23 @@ def test_mvanilla_output_is_supervised_by_its_box_only() -> None:
     losses = TrackingCriterion(LossConfig())(output, targets)
     assert set(losses) == {"box", "loss"}
     assert losses["loss"].item() == pytest.approx(losses["box"].item())
+
+
+def test_box_aware_distances_are_regressed_on_target_points_unless_all_are_asked_for(
+    pair: tuple[torch.Tensor, TrainingTargets],
+) -> None:
+    valid, targets = pair
+    assert 0 < int(targets.seg_label.sum()) < int(valid.sum())
+    output = _perfect_output(targets)
+    background = output.box_aware.clone()
+    background[targets.seg_label == 0] += 2.0
+    wrong = replace(output, box_aware=background)
+    target_only = TrackingCriterion(LossConfig())(wrong, targets, valid)
+    every_point = TrackingCriterion(LossConfig(box_aware_points="all"))(wrong, targets, valid)
+    assert target_only["box_aware"].item() < 1e-6 and every_point["box_aware"].item() > 0.1
+    on_target = output.box_aware.clone()
+    on_target[targets.seg_label == 1] += 0.5
+    losses = TrackingCriterion(LossConfig())(replace(output, box_aware=on_target), targets, valid)
+    # Samples without a target point contribute 0 to the batch mean.
+    with_targets = (targets.seg_label.sum(dim=1) > 0).float().mean().item()
+    assert losses["box_aware"].item() == pytest.approx(with_targets * 0.5 * 0.5**2, rel=1e-5)

@@ -58,6 +58,8 @@ def test_invalid_values_are_errors() -> None:
         ModelConfig(encoder_point_widths=())
     with pytest.raises(ConfigError, match="weights"):
         LossConfig(seg_weight=-1.0)
+    with pytest.raises(ConfigError, match="box_aware_points"):
+        LossConfig(box_aware_points="background")  # type: ignore[arg-type]
 
 
 def test_round_trip_through_a_dict() -> None:

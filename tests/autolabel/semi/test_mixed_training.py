@@ -169,3 +169,20 @@ def test_mixed_train_needs_pairs_in_both_sets(scenes, tmp_path: Path) -> None:
     with pytest.raises(InputError, match="no pseudo-labelled training pair"):
         mixed_train([labelled], one_frame, config.model, config.mixed_config(), config, tmp_path / "m.pt")
     assert not (tmp_path / "m.pt").exists()
+
+
+def test_mixed_train_keeps_only_the_confident_prefix_of_each_pseudo_track(scenes, tmp_path: Path) -> None:
+    labelled, pseudo = scenes
+    # Scores 0.5, 0.5, 0.5, 0.05, 0.5, ...: with a floor of 0.2 each track keeps frames 0-2, whose
+    # pairs (gaps of 1 and 2 frames) are 0-1, 1-2 and 0-2.
+    low = [replace(t, scores=np.where(np.arange(len(t)) == 3, 0.05, t.scores)) for t in pseudo.tracks]
+    scored = replace(pseudo, tracks=tuple(low))
+    config = _config(pseudo_min_confidence=0.2)
+    result = mixed_train([labelled], [scored], config.model, config.mixed_config(), config, tmp_path / "c.pt",
+                         progress=False)  # fmt: skip
+    pseudo_ids = [i for i in load_checkpoint(result.checkpoint).meta.data.pair_ids if i.startswith("pseudo:")]
+    assert sorted(i.rsplit("/", 1)[1] for i in pseudo_ids) == sorted(["0-1", "1-2", "0-2"] * len(pseudo.tracks))
+    assert result.provenance["pseudo"]["pairs"] == len(pseudo_ids)
+    with pytest.raises(InputError, match="no pseudo-labelled training pair"):  # every frame after the first is < 0.6
+        strict = _config(pseudo_min_confidence=0.6)
+        mixed_train([labelled], [scored], strict.model, strict.mixed_config(), strict, tmp_path / "s.pt")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -13,6 +15,7 @@ from autolabel.semi.config import semim_preset
 from autolabel.semi.pseudo_label import (
     FirstBoxes,
     TrackStart,
+    confident_prefixes,
     first_boxes_of,
     keep_categories,
     label_statistics,
@@ -99,3 +102,20 @@ def test_first_boxes_of_keeps_only_the_first_box_and_label_statistics_count() ->
     assert {s.last_frame for s in first_boxes_of(labelled, to_sequence_end=True).tracks} == {None}
     stats = label_statistics([labelled])
     assert stats["tracks"] == 3 and stats["boxes"] == 15 and np.isnan(stats["mean_score"])  # no scores: GT
+
+
+def test_confident_prefixes_cut_each_track_before_its_first_low_score() -> None:
+    labelled = synthetic_sequence(5, name="c")
+    first, second, third = labelled.tracks
+    scored = (
+        replace(first, scores=np.array([1.0, 0.6, 0.1, 0.9, 0.9]), extras={"flag": np.arange(5)}),
+        replace(second, scores=np.array([1.0, 0.05, 0.9, 0.9, 0.9])),
+        third,  # no scores (ground truth): kept whole
+    )
+    kept = confident_prefixes([replace(labelled, tracks=scored)], 0.2)[0].tracks
+    assert [len(t) for t in kept] == [2, 1, 5]
+    np.testing.assert_array_equal(kept[0].frames, first.frames[:2])
+    np.testing.assert_array_equal(kept[0].boxes, first.boxes[:2])
+    np.testing.assert_array_equal(kept[0].extras["flag"], [0, 1])
+    assert kept[1].scores.tolist() == [1.0]  # the given first box always stays
+    assert [len(t) for t in confident_prefixes([replace(labelled, tracks=scored)], 0.0)[0].tracks] == [5, 5, 5]

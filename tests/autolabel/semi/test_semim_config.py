@@ -17,6 +17,7 @@ def test_defaults_are_the_papers() -> None:
     assert (config.unlabelled_weight, config.cycle_weight, config.grad_clip_norm) == (0.1, 0.1, 1.0)
     assert (config.motion_augment.probability, config.motion_augment.gamma) == (0.5, 1.25)
     assert config.mode == "semi" and not config.gt_motion_augment and not config.labelled_cycle
+    assert config.pseudo_min_confidence is None  # the paper trains on every pseudo box
     assert config.model == model_preset("paper") and config.train == train_preset("paper")
 
 
@@ -26,7 +27,8 @@ def test_stage_configs_take_the_stage_epochs_and_only_the_mixed_stage_clips() ->
     pretrain, mixed = config.pretrain_config(), config.mixed_config()
     assert (pretrain.epochs, mixed.epochs) == (30, 30)
     assert pretrain.grad_clip_norm is None and mixed.grad_clip_norm == 1.0
-    assert pretrain.lr == mixed.lr == config.train.lr
+    assert pretrain.lr == mixed.lr == config.train.lr == 3e-3
+    assert config.pseudo_min_confidence == 0.2
 
 
 def test_tiny_preset_is_small() -> None:
@@ -52,6 +54,8 @@ def test_round_trip_and_errors() -> None:
         SemimConfig(cycle_weight=-0.1)
     with pytest.raises(ConfigError, match="grad_clip_norm"):
         SemimConfig(grad_clip_norm=0.0)
+    with pytest.raises(ConfigError, match="pseudo_min_confidence"):
+        SemimConfig(pseudo_min_confidence=1.5)
     with pytest.raises(ConfigError, match="unknown SEMIM preset"):
         semim_preset("gpu")
     assert SemimConfig(categories=("all",), grad_clip_norm=None).grad_clip_norm is None

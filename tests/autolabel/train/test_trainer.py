@@ -61,7 +61,7 @@ def test_log_has_one_row_per_epoch(sequence, tmp_path: Path) -> None:
     assert result.log == tmp_path / "log.csv"
     assert tuple(rows[0]) == LOG_COLUMNS
     assert [int(r["epoch"]) for r in rows] == [1, 2]
-    assert [float(r["lr"]) for r in rows] == [1e-3, 5e-4]  # decayed after each epoch
+    assert [float(r["lr"]) for r in rows] == [3e-3, 1.5e-3]  # decayed after each epoch
     # M-Vanilla predicts no segmentation: its columns stay empty; it regresses the box.
     assert rows[0]["seg"] == "" and float(rows[0]["box"]) > 0
     assert float(rows[1]["samples"]) == 2 * 8 and float(rows[1]["samples_per_s"]) > 0
