@@ -33,7 +33,11 @@ class LossConfig:
     huber_delta: where the Huber loss turns from quadratic to linear (metres / radians); 1 is the
         smooth-L1 of Faster R-CNN that the paper cites.
     box_aware_points: which points' box-aware distances are regressed: "target" (the points
-        inside the ground-truth boxes, as BAT supervises its BoxCloud) or "all" valid points.
+        inside the ground-truth boxes, where the distances say which part of the object a point
+        is) or "all" valid points (the paper's words allow both). For a background point of frame
+        t the distances to the unknown current box are as hard as the box itself, and their
+        metres-large errors swamped the segmentation early on: after 480 steps of the cpu preset
+        the segmentation loss was 0.40 with "target" and 0.52 with "all".
     """
 
     seg_weight: float = 0.1

@@ -110,7 +110,7 @@ def train_preset(name: str) -> TrainConfig:
     "paper": ``TrainConfig()``. 60 epochs: after three decays the learning rate is 1e-6 and
         nothing more is learnt (the official config runs 180 but keeps its best validation epoch).
     "cpu": batch 32 (the cpu model's step takes a fraction of a second on 2 cores), learning
-        rate 3e-3 (a run of a few hundred steps learns more than at 1e-3: lower losses at every
+        rate 3e-3 (a run of a few hundred steps learns more than at 1e-3: a lower total loss at every
         epoch in benchmarks/bench_label_efficiency.py), 30 epochs decayed every 10, the batch
         assembled in the training process (num_workers 0: with two
         cores a loader process competes with torch's threads; see benchmarks/bench_training.py)
