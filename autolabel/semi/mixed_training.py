@@ -142,7 +142,10 @@ def mixed_train(
             pseudo_specs = pseudo_pair_specs(pseudo_labelled, config.pairs, semim_config.unlabelled_weight)
             for name, specs in (("labelled", labelled_specs), ("pseudo-labelled", pseudo_specs)):
                 if not specs:
-                    raise InputError(None, f"no {name} training pair of {' / '.join(categories)} for SEMIM")
+                    floor = semim_config.pseudo_min_confidence
+                    cut = floor is not None and specs is pseudo_specs
+                    hint = f" (pseudo tracks cut before their first score below {floor})" if cut else ""
+                    raise InputError(None, f"no {name} training pair of {' / '.join(categories)} for SEMIM{hint}")
             dataset = MixedPairDataset(
                 labelled, pseudo_labelled, labelled_specs, pseudo_specs,
                 config.augment if config.use_augmentation else None, config.search, semim_config.motion_augment,

@@ -183,6 +183,6 @@ def test_mixed_train_keeps_only_the_confident_prefix_of_each_pseudo_track(scenes
     pseudo_ids = [i for i in load_checkpoint(result.checkpoint).meta.data.pair_ids if i.startswith("pseudo:")]
     assert sorted(i.rsplit("/", 1)[1] for i in pseudo_ids) == sorted(["0-1", "1-2", "0-2"] * len(pseudo.tracks))
     assert result.provenance["pseudo"]["pairs"] == len(pseudo_ids)
-    with pytest.raises(InputError, match="no pseudo-labelled training pair"):  # every frame after the first is < 0.6
+    with pytest.raises(InputError, match=r"no pseudo-labelled training pair .* first score below 0\.6"):
         strict = _config(pseudo_min_confidence=0.6)
         mixed_train([labelled], [scored], strict.model, strict.mixed_config(), strict, tmp_path / "s.pt")
