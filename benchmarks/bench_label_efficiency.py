@@ -100,6 +100,11 @@ def stage_config(config: SemimConfig, sequences: list[LabelledSequence], steps: 
     return replace(config, pretrain_epochs=epochs, mixed_epochs=epochs, train=train)
 
 
+def labelled_count(ratio: float, train_sequences: int) -> int:
+    """How many of the training sequences keep their labels at ``ratio`` (at least one)."""
+    return max(1, math.ceil(ratio * train_sequences - 1e-9))
+
+
 def plan(args: argparse.Namespace) -> list[Stage]:
     """Every stage of the table, the long mixed stages early so that processes finish together."""
     folder = {r: args.out / f"ratio-{round(r * 100):03d}" for r in [*args.ratios, 1.0]}
@@ -146,15 +151,13 @@ def pseudo_labels_for(
 
 def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSequence],
               test_set: list[LabelledSequence], base: SemimConfig) -> None:  # fmt: skip
-    n_labelled = max(1, math.ceil(stage.ratio * len(train_set) - 1e-9))
+    n_labelled = labelled_count(stage.ratio, len(train_set))
     labelled, rest = train_set[:n_labelled], train_set[n_labelled:]
     mixed_steps = args.mixed_steps or round(args.steps / (base.labelled_fraction or 1.0))
     begun = time.perf_counter()
-    if stage.kind == "supervised":
-        pretrain(labelled, stage_config(base, labelled, args.steps, args.max_steps_per_epoch), stage.checkpoint,
-                 progress=False)  # fmt: skip
-    elif stage.kind == "control":
-        pretrain(labelled, stage_config(base, labelled, mixed_steps, args.max_steps_per_epoch), stage.checkpoint,
+    if stage.kind in ("supervised", "control"):
+        steps = args.steps if stage.kind == "supervised" else mixed_steps
+        pretrain(labelled, stage_config(base, labelled, steps, args.max_steps_per_epoch), stage.checkpoint,
                  progress=False)  # fmt: skip
     else:
         supervised = stage.checkpoint.parent / "pretrained.pt"
@@ -192,7 +195,7 @@ def assemble(args: argparse.Namespace, stages: list[Stage], train_sequences: int
     ablation: dict[str, OPEReport] = {}
     columns: dict[float, str] = {}
     for stage in stages:
-        n_labelled = max(1, math.ceil(stage.ratio * train_sequences - 1e-9))
+        n_labelled = labelled_count(stage.ratio, train_sequences)
         column = columns.setdefault(stage.ratio, f"{round(stage.ratio * 100)}% ({n_labelled} seq)")
         report = results[stage]["report"]
         if stage.kind == "supervised":

@@ -140,11 +140,10 @@ def mixed_train(
                 pseudo_labelled = confident_prefixes(pseudo_labelled, semim_config.pseudo_min_confidence)
             labelled_specs = build_pair_specs(labelled, config.pairs)
             pseudo_specs = pseudo_pair_specs(pseudo_labelled, config.pairs, semim_config.unlabelled_weight)
-            for name, specs in (("labelled", labelled_specs), ("pseudo-labelled", pseudo_specs)):
+            floor = semim_config.pseudo_min_confidence
+            cut = "" if floor is None else f" (pseudo tracks cut before their first score below {floor})"
+            for name, specs, hint in (("labelled", labelled_specs, ""), ("pseudo-labelled", pseudo_specs, cut)):
                 if not specs:
-                    floor = semim_config.pseudo_min_confidence
-                    cut = floor is not None and specs is pseudo_specs
-                    hint = f" (pseudo tracks cut before their first score below {floor})" if cut else ""
                     raise InputError(None, f"no {name} training pair of {' / '.join(categories)} for SEMIM{hint}")
             dataset = MixedPairDataset(
                 labelled, pseudo_labelled, labelled_specs, pseudo_specs,
