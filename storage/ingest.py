@@ -1,4 +1,4 @@
-"""Ingest a KITTI tracking root or MCAP recordings into the store.
+"""Ingest a KITTI tracking root or MCAP recordings into the store (Argoverse 2: storage.ingest_av2).
 
 One ingest writes one write unit per sequence (frames, points, ground-truth tracks and a
 sequence row; see storage.layout). All sources are parsed first (labels, calib, MCAP messages),
@@ -185,23 +185,33 @@ def ingest_sources(
     return IngestSummary(dataset, source_format, src, store.root, ordered)
 
 
-def _checked_dataset(dataset: str) -> str:
+def checked_dataset(dataset: str) -> str:
+    """``dataset`` when it is a valid store name, else InputError (shared by every ingest)."""
     try:
         return check_name("dataset", dataset)
     except ValueError as error:
         raise InputError(None, str(error)) from error
 
 
+def files_fingerprint(kind: str, sweeps: SequenceABC[Path], files: SequenceABC[tuple[str, Path]]) -> str:
+    """``kind:<sha256>`` of the sweeps' names and sizes and the named small files' bytes (absent ones skipped).
+
+    Sizes, not bytes, for sweeps: hashing gigabytes of points on every ingest would cost more than
+    the ingest; a changed sweep of the same size is caught by its frame's own checks.
+    """
+    digest = hashlib.sha256()
+    for path in sorted(sweeps):
+        digest.update(f"{path.name}:{path.stat().st_size}\n".encode())
+    for name, path in files:
+        if path.is_file():
+            digest.update(f"{name}\n".encode() + path.read_bytes())
+    return f"{kind}:" + digest.hexdigest()
+
+
 def kitti_fingerprint(root: Path, seq: str) -> str:
     """Sweep names and sizes, and the label, calib and times files' bytes, hashed."""
-    digest = hashlib.sha256()
-    for path in sorted((root / "velodyne" / seq).glob("*.bin")):
-        digest.update(f"{path.name}:{path.stat().st_size}\n".encode())
-    for folder in ("label_02", "calib", "times"):
-        path = root / folder / f"{seq}.txt"
-        if path.is_file():
-            digest.update(f"{folder}/{path.name}\n".encode() + path.read_bytes())
-    return "kitti:" + digest.hexdigest()
+    files = [(f"{folder}/{seq}.txt", root / folder / f"{seq}.txt") for folder in ("label_02", "calib", "times")]
+    return files_fingerprint("kitti", list((root / "velodyne" / seq).glob("*.bin")), files)
 
 
 def ingest_kitti(
@@ -220,7 +230,7 @@ def ingest_kitti(
     Raises InputError naming file:line for any bad sweep, label or calib; then nothing is added.
     """
     root = Path(src)
-    dataset = _checked_dataset(dataset)
+    dataset = checked_dataset(dataset)
     if not root.is_dir():
         raise InputError(root, "not a folder (expected a KITTI tracking root with velodyne/ and label_02/)")
     names = list(dict.fromkeys(sequences)) if sequences is not None else list_kitti_sequences(root)
@@ -278,7 +288,7 @@ def ingest_mcap(
     and non-finite points are dropped by the reader and counted in the summary.
     """
     src = Path(src)
-    dataset = _checked_dataset(dataset)
+    dataset = checked_dataset(dataset)
     if src.is_dir():
         paths = sorted(src.glob("*.mcap"))
         if not paths:

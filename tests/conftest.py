@@ -16,6 +16,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
 KITTI_MINI = SHARED_DATA / "kitti-tracking-mini" / "training"
 MCAP_DIR = SHARED_DATA / "mcap"
+AV2_LOG = SHARED_DATA / "av2-sensor-sample" / "val" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
 
 
 @pytest.fixture(scope="session")
@@ -32,6 +33,14 @@ def mcap_dir() -> Path:
     if not (MCAP_DIR / "ouster-os1-64-ros2.mcap").is_file():
         pytest.skip(f"real MCAP recordings not found at {MCAP_DIR} (needs ../shared/data beside the repo)")
     return MCAP_DIR
+
+
+@pytest.fixture(scope="session")
+def av2_log() -> Path:
+    """One real Argoverse 2 sensor log (two sweeps, 81 labelled tracks on each)."""
+    if not (AV2_LOG / "annotations.feather").is_file():
+        pytest.skip(f"real Argoverse 2 log not found at {AV2_LOG} (needs ../shared/data beside the repo)")
+    return AV2_LOG
 
 
 @pytest.fixture(scope="session")

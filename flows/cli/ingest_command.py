@@ -1,7 +1,8 @@
-"""``autolabel ingest``: load a KITTI tracking root or MCAP recordings into the store.
+"""``autolabel ingest``: load a KITTI tracking root, MCAP recordings or Argoverse 2 logs into the store.
 
     autolabel ingest --format kitti --src ../kitti/training --dataset kitti [--store ./data/store]
     autolabel ingest --format mcap --src drive.mcap --dataset ouster [--topic /points]
+    autolabel ingest --format av2 --src ../av2/sensor/val --dataset av2   (a log folder or a folder of logs)
 
 Prints a per-sequence summary (frames, missing and empty sweeps, dropped points, boxes) on
 stdout and a progress bar on stderr. Bad input exits with code 2 and a message naming the file
@@ -17,20 +18,24 @@ import typer
 
 from autolabel.errors import InputError
 from storage.ingest import ingest_kitti, ingest_mcap
+from storage.ingest_av2 import ingest_av2
 from storage.layout import DEFAULT_STORE_ROOT, open_store
 
 
 class SourceFormat(StrEnum):
     kitti = "kitti"
     mcap = "mcap"
+    av2 = "av2"
 
 
 def ingest(
     source_format: SourceFormat = typer.Option(
-        ..., "--format", help="kitti: a tracking root; mcap: a file or folder"
+        ..., "--format", help="kitti: a tracking root; mcap: a file or folder; av2: a log or a folder of logs"
     ),
     src: Path = typer.Option(
-        ..., "--src", help="KITTI root (velodyne/, label_02/, calib/) or .mcap file/folder"
+        ...,
+        "--src",
+        help="KITTI root (velodyne/, label_02/, calib/), .mcap file/folder, or AV2 log folder (sensors/lidar/)",
     ),
     dataset: str = typer.Option(..., "--dataset", help="dataset name in the store"),
     store_root: Path = typer.Option(DEFAULT_STORE_ROOT, "--store", help="store root folder"),
@@ -41,10 +46,14 @@ def ingest(
     replace: bool = typer.Option(False, "--replace", help="swap sequences already ingested from other data"),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="show a progress bar on stderr"),
 ) -> None:
-    """Ingest LiDAR sweeps (and KITTI ground truth) into the Parquet store."""
+    """Ingest LiDAR sweeps (and KITTI / Argoverse 2 ground truth) into the Parquet store."""
     try:
         store = open_store(store_root)
-        if source_format is SourceFormat.kitti:
+        if source_format is SourceFormat.av2:
+            if topic is not None or sequence:
+                raise InputError(src, "--topic and --sequence do not apply to Argoverse 2 logs (named by log id)")
+            summary = ingest_av2(store, src, dataset, replace=replace, progress=progress)
+        elif source_format is SourceFormat.kitti:
             if topic is not None:
                 raise InputError(src, "--topic applies to MCAP sources only")
             summary = ingest_kitti(

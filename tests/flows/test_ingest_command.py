@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from flows.cli import app
 from storage.connection import connect
 from storage.layout import open_store
+from tests.autolabel.data.test_av2 import copy_log
 from tests.storage.samples import assert_store_empty, small_kitti_root, write_json_only_mcap
 
 runner = CliRunner()
@@ -104,3 +105,28 @@ def test_option_misuse_exits_2(small_root: Path, tmp_path: Path) -> None:
     assert name.exit_code == 2 and "dataset name 'bad name'" in name.stderr
     fmt = ingest("--format", "las", "--src", str(small_root), "--dataset", "k", *store)
     assert fmt.exit_code == 2  # click's usage error
+
+
+def test_av2_ingest(av2_log: Path, tmp_path: Path) -> None:
+    store_root = tmp_path / "store"
+    args = ["--format", "av2", "--src", str(av2_log.parent), "--dataset", "av2", "--store", str(store_root)]
+    result = ingest(*args)
+    assert result.exit_code == 0, result.output
+    assert f"{av2_log.name}: written: 2 frames, 198695 points, 81 tracks / 162 boxes" in result.stdout
+    again = ingest(*args)
+    assert again.exit_code == 0 and f"{av2_log.name}: unchanged" in again.stdout
+    assert connect(open_store(store_root)).execute("SELECT count(*) FROM boxes").fetchone() == (162,)
+
+
+def test_bad_av2_log_exits_2_with_one_line(av2_log: Path, tmp_path: Path) -> None:
+    log = copy_log(av2_log, tmp_path / av2_log.name)
+    (log / "annotations.feather").unlink()
+    store_root = tmp_path / "store"
+    result = ingest("--format", "av2", "--src", str(log), "--dataset", "av2", "--store", str(store_root))
+    assert result.exit_code == 2
+    assert result.stderr == f"error: {log / 'annotations.feather'}: missing annotations file\n"
+    assert_store_empty(open_store(store_root))
+    topic = ingest(
+        "--format", "av2", "--src", str(av2_log), "--dataset", "av2", "--topic", "/p", "--store", str(store_root)
+    )
+    assert topic.exit_code == 2 and "do not apply to Argoverse 2" in topic.stderr
