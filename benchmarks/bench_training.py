@@ -8,6 +8,10 @@ points takes minutes per step on a CPU), data loading included, and reports its 
 first epoch is a warm-up.
 Printed: the median (and min / max) over the other epochs, plus the throughput of the data
 pipeline alone (PairDataset + collator), which bounds the training throughput from above.
+
+``--bf16-steps``: instead, time one optimiser step (forward, loss, backward, Adam) of the "cpu"
+preset at batch 32 on one fixed batch, fp32 and under ``torch.autocast("cpu", torch.bfloat16)``,
+at 1 and 2 threads: the median of 7 steps after 3 warm-up steps, and the ratio.
 """
 
 from __future__ import annotations
@@ -49,6 +53,34 @@ def _data_only_rate(sequence: LabelledSequence, config: TrainConfig, points: int
     return statistics.median(rates)
 
 
+def _step_seconds(sequence: LabelledSequence, threads: int, bf16: bool, steps: int = 7) -> float:
+    """Median wall time (s) of a cpu-preset training step at batch 32, fp32 or bf16 autocast."""
+    from autolabel.model.build import build_criterion, build_model
+    from autolabel.train.engine import float32_output
+
+    torch.set_num_threads(threads)
+    model_config, config = model_preset("cpu"), train_preset("cpu")
+    search = replace(config.search, n_prev=model_config.points_per_frame, n_cur=model_config.points_per_frame)
+    specs = build_pair_specs([sequence], config.pairs)
+    dataset = PairDataset([sequence], specs, config.augment, search, config.seed)
+    inputs, targets = PairCollator(search)([dataset[i % len(dataset)] for i in range(0, 32 * 7, 7)])
+    torch.manual_seed(0)
+    model, criterion = build_model(model_config).train(), build_criterion(model_config)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    times = []
+    for step in range(3 + steps):
+        start = time.perf_counter()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            output = model(inputs)
+        loss = criterion(float32_output(output), targets, inputs.valid)["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        if step >= 3:
+            times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
@@ -56,7 +88,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="optimiser steps per epoch")
     parser.add_argument("--workers", type=int, default=None, help="override the presets' DataLoader workers")
     parser.add_argument("--presets", nargs="+", default=["cpu", "paper"], choices=["cpu", "paper"])
+    parser.add_argument("--bf16-steps", action="store_true", help="time fp32 vs bf16 autocast steps instead")
     args = parser.parse_args()
+    if args.bf16_steps:
+        sequence = simulate_sequence(replace(SimConfig(), n_frames=6), seed=0, name="bench")
+        for threads in (1, 2):
+            fp32, bf16 = (_step_seconds(sequence, threads, flag) for flag in (False, True))
+            print(f"{threads} thread(s): fp32 {fp32 * 1000:.0f} ms, bf16 {bf16 * 1000:.0f} ms per step "
+                  f"(batch 32, cpu preset); bf16 / fp32 = {bf16 / fp32:.2f}", flush=True)
+        return
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device cpu")
     sequence = simulate_sequence(replace(SimConfig(), n_frames=20), seed=0, name="bench")

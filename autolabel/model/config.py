@@ -16,7 +16,7 @@ from autolabel.errors import ConfigError
 ModelKind = Literal["m2track", "mvanilla"]
 BoxAwarePoints = Literal["target", "all"]
 MODEL_KINDS: tuple[str, ...] = ("m2track", "mvanilla")
-PRESETS: tuple[str, ...] = ("paper", "cpu")
+PRESETS: tuple[str, ...] = ("paper", "cpu", "cpu-wide")
 
 
 @dataclass(frozen=True)
@@ -122,6 +122,9 @@ def model_preset(name: str, kind: ModelKind = "m2track") -> ModelConfig:
     "paper": the paper's network (1024 + 1024 points), the default for a GPU.
     "cpu": 256 + 256 points and every layer a quarter as wide, so that a training step of batch
         32 takes a fraction of a second on a 2-core CPU (see benchmarks/bench_model_forward.py).
+    "cpu-wide": the same 256 + 256 points with every layer half as wide as the paper's (twice
+        "cpu"): the segmentation, whose mask decides what stage I pools over, is where the cpu
+        model was short (benchmarks/bench_learning_curve.py); a step costs about 3x "cpu".
     """
     if name == "paper":
         return ModelConfig(kind=kind)
@@ -136,5 +139,17 @@ def model_preset(name: str, kind: ModelKind = "m2track") -> ModelConfig:
             head_hidden_widths=(32, 32, 32),
             refine_point_widths=(16, 32, 64, 128),
             refine_global_widths=(128, 64),
+        )
+    if name == "cpu-wide":
+        return replace(
+            ModelConfig(kind=kind),
+            points_per_frame=256,
+            seg_point_widths=(32, 32, 32, 64, 512),
+            seg_head_widths=(256, 128, 64, 64),
+            encoder_point_widths=(32, 64, 128, 256),
+            encoder_global_widths=(256, 128),
+            head_hidden_widths=(64, 64, 64),
+            refine_point_widths=(32, 64, 128, 256),
+            refine_global_widths=(256, 128),
         )
     raise ConfigError(f"unknown model preset {name!r}; valid presets: {list(PRESETS)}")

@@ -82,13 +82,20 @@ class M2Track(nn.Module):
         n_prev = inputs.n_prev
 
         seg_out = self.segmentation(inputs.features(), inputs.valid)  # (B, P, 11)
-        seg_logits, box_aware = seg_out[..., :2], seg_out[..., 2:]
+        seg_logits = seg_out[..., :2]
+        # The predicted box-aware distances enter stages I and II without a gradient: through
+        # them the four box regressions (weight 1 each) trained the segmentation trunk against
+        # its own losses, and its cross-entropy stayed at the constant predictor's (0.61 after
+        # 16k samples of the cpu preset; 0.32 after 80 steps without the regression gradient).
+        # They are still supervised directly (L_box_aware); the points keep their gradient.
+        box_aware = seg_out[..., 2:]
+        box_aware_in = box_aware.detach()
         # Fixed-size tensors instead of gathering a ragged target set: points whose target
         # probability exceeds 0.5 are pooled over, the others are masked out of the max-pool.
         target = pooling_mask(seg_logits[..., 1] > seg_logits[..., 0], inputs.valid)  # (B, P)
 
         # Stage I: motion state and previous-box refinement.
-        stage1_in = torch.cat([points, inputs.time.unsqueeze(-1), box_aware], dim=-1)
+        stage1_in = torch.cat([points, inputs.time.unsqueeze(-1), box_aware_in], dim=-1)
         embedding = self.encoder(stage1_in, target)  # (B, D)
         motion_state = self.motion_head(embedding)
         motion_rtm, motion_logits = motion_state[:, :4], motion_state[:, 4:]
@@ -108,7 +115,7 @@ class M2Track(nn.Module):
         canonical = geometry_torch.world_to_box(merged, coarse_box)
         # The predicted distances stay valid after the move: a rigid motion of points together
         # with their box keeps every point-to-corner distance.
-        refine_rtm = self.refine_head(self.refine_encoder(torch.cat([canonical, box_aware], dim=-1), target))
+        refine_rtm = self.refine_head(self.refine_encoder(torch.cat([canonical, box_aware_in], dim=-1), target))
         final_box = geometry_torch.apply_rtm(coarse_box, refine_rtm)
 
         return TrackerOutput(

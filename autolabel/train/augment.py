@@ -1,7 +1,19 @@
 """Training-time augmentation of a frame pair (M²-Track Sec. 3.7 and Sec. 3.8).
 
 Order, per sample: temporal flip (swap t-1 and t), then the improved motion augmentation of
-the target at frame t, then the perturbed reference box drawn around the t-1 ground truth.
+the target at frame t, then the ego-motion augmentation (the whole sweep t shifted), then the
+perturbed reference box drawn around the t-1 ground truth.
+
+The ego-motion augmentation exists because sweeps are not ego-compensated (neither here nor in
+tracking), so a target's motion between frames is mostly the ego car's: in the simulated
+training set the median per-frame displacement of the 8 sequences ranged 0.00-0.75 m (two with
+the ego stopped) and in the held-out test set 0.18-0.89 m, and the cpu model, having learned the
+training sequences' motions, did worse than predicting no motion on the test pairs (0.68 m
+median centre error against 0.58 m). Shifting all of sweep t and its box by one random
+translation is what another ego speed would do to the pair (up to the fixed scan pattern).
+Measured with the cpu preset (benchmarks/bench_learning_curve.py): at probability 0.5 it reached
+0.38 m after 24k samples against 0.31 m without it after 27k (learning-rate schedules differ,
+so not conclusive); it is therefore off by default and in every preset.
 
 Motion augmentation moves the *frame-t target only* (its points and its ground-truth box), the
 background and frame t-1 stay: that is what synthesises a new relative motion (moving both
@@ -39,6 +51,9 @@ class AugmentConfig:
     ref_shift_m / ref_shift_z_m / ref_rotation_deg: the perturbed reference box, Uniform
         offsets of the t-1 ground truth in its own x, y / z / yaw. Open3DSOT's M²-Track draws
         x, y in [-0.3, 0.3] m and yaw in [-5, 5] degrees, and no z offset.
+    ego_probability: chance of the ego-motion augmentation (0: off, the paper's recipe).
+    ego_shift_m / ego_lateral_shift_m: its Uniform translation of sweep t along the sensor's
+        x (driving direction) / y, metres; 1 m a frame is 36 km/h at 10 Hz.
     """
 
     motion_probability: float = 0.5
@@ -51,9 +66,12 @@ class AugmentConfig:
     ref_shift_m: float = 0.3
     ref_shift_z_m: float = 0.0
     ref_rotation_deg: float = 5.0
+    ego_probability: float = 0.0
+    ego_shift_m: float = 1.0
+    ego_lateral_shift_m: float = 0.2
 
     def __post_init__(self) -> None:
-        for name in ("motion_probability", "flip_probability", "temporal_flip_probability"):
+        for name in ("motion_probability", "flip_probability", "temporal_flip_probability", "ego_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"AugmentConfig.{name} must be in [0, 1], got {getattr(self, name)}")
 
@@ -92,6 +110,10 @@ def augment_pair(
     motion = random_target_motion(rng, config)
     if move:
         cur_points, gt_cur = move_target(cur_points, gt_cur, *motion, box_scale=config.target_box_scale)
+    # Drawn after every earlier number, so a config without it leaves the other draws unchanged.
+    if config.ego_probability > 0 and rng.random() < config.ego_probability:
+        shift = rng.uniform(-1.0, 1.0, size=2) * (config.ego_shift_m, config.ego_lateral_shift_m)
+        cur_points, gt_cur = shift_sweep(cur_points, gt_cur, shift)
     ref_box = perturb_box(gt_prev, rng, config)
     return AugmentedPair(prev_points, cur_points, np.asarray(gt_prev, np.float64), gt_cur, ref_box)
 
@@ -130,6 +152,15 @@ def move_target(
     new_box = box.copy()
     new_box[:3] = box_to_world(np.asarray(translation, np.float64)[None], box)[0]
     new_box[6] = wrap_angle(box[6] + rotation)
+    return moved, new_box
+
+
+def shift_sweep(points: np.ndarray, box: np.ndarray, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every point and the box moved by (2,) ``shift`` in x, y (sensor frame, metres); copies."""
+    moved = points.copy()
+    moved[:, :2] += np.asarray(shift, dtype=np.float32)
+    new_box = np.array(box, dtype=np.float64)
+    new_box[:2] += shift
     return moved, new_box
 
 

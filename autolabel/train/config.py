@@ -16,7 +16,7 @@ from autolabel.search_region import SearchRegionConfig
 from autolabel.train.augment import AugmentConfig
 from autolabel.train.pairs import PairConfig
 
-TRAIN_PRESETS: tuple[str, ...] = ("paper", "cpu")
+TRAIN_PRESETS: tuple[str, ...] = ("paper", "cpu", "cpu-wide")
 AmpDtype = Literal["bfloat16", "float16"]
 
 
@@ -35,8 +35,12 @@ class TrainConfig:
     seed: seeds weight initialisation, the pair order and every augmentation draw.
     num_workers: DataLoader worker processes (0 loads in the training process).
     device: "auto" (CUDA when available, else CPU), "cpu", "cuda" or "cuda:N".
-    amp: mixed precision on CUDA (ignored on CPU); amp_dtype: the autocast dtype; float16
-        also turns on gradient scaling.
+    amp: mixed precision on CUDA; amp_dtype: the autocast dtype; float16 also turns on
+        gradient scaling.
+    cpu_bf16: bfloat16 autocast on a CPU run too, when the start-up probe finds native bf16
+        kernels (oneDNN, e.g. AVX512-BF16 / AMX); elsewhere it is ignored (emulated bf16 is
+        slower than fp32). On this project's 2-core box a cpu-preset step at batch 32 took
+        0.76x the fp32 time at 1 thread (benchmarks/bench_training.py --bf16-steps).
     deterministic: torch.use_deterministic_algorithms (warn-only where an op has no
         deterministic kernel) and no cuDNN autotuning, so CPU runs repeat bit for bit.
     threads: torch intra-op CPU threads; None leaves torch's default.
@@ -62,6 +66,7 @@ class TrainConfig:
     device: str = "auto"
     amp: bool = True
     amp_dtype: AmpDtype = "bfloat16"
+    cpu_bf16: bool = False
     deterministic: bool = True
     threads: int | None = None
     use_augmentation: bool = True
@@ -114,11 +119,13 @@ def train_preset(name: str) -> TrainConfig:
         epoch in benchmarks/bench_label_efficiency.py), 30 epochs decayed every 10, the batch
         assembled in the training process (num_workers 0: with two
         cores a loader process competes with torch's threads; see benchmarks/bench_training.py)
-        on 2 threads.
+        on 2 threads, under bf16 autocast where the CPU has native bf16 (``cpu_bf16``). The
+        ego-motion augmentation stays off: at 0.5 it did not help (autolabel.train.augment).
+    "cpu-wide": the same recipe for ``model_preset("cpu-wide")``.
     """
     if name == "paper":
         return TrainConfig()
-    if name == "cpu":
+    if name in ("cpu", "cpu-wide"):
         return replace(
             TrainConfig(),
             batch_size=32,
@@ -128,5 +135,6 @@ def train_preset(name: str) -> TrainConfig:
             num_workers=0,
             threads=2,
             device="cpu",
+            cpu_bf16=True,
         )
     raise ConfigError(f"unknown training preset {name!r}; valid presets: {list(TRAIN_PRESETS)}")

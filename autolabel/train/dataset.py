@@ -83,6 +83,9 @@ class PairDataset(torch.utils.data.Dataset):
         # Augmentation moves the boxes by well under AUGMENT_SLACK_M; cropping both sweeps around the
         # two ground-truth boxes first lets it work on a few thousand points instead of a whole sweep.
         pre_margin = self.search.margin + float(np.linalg.norm(gt_cur[:2] - gt_prev[:2])) + AUGMENT_SLACK_M
+        if self.augment is not None and self.augment.ego_probability > 0:
+            # The ego-motion augmentation shifts all of sweep t: crop wider by its reach.
+            pre_margin += float(np.hypot(self.augment.ego_shift_m, self.augment.ego_lateral_shift_m))
         prev_points = crop_to_reach(labelled.sequence.frames[spec.prev_frame].points, gt_prev, pre_margin)
         cur_points = crop_to_reach(labelled.sequence.frames[spec.cur_frame].points, gt_prev, pre_margin)
         rng = np.random.default_rng([self.seed, self.epoch, index])

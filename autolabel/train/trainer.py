@@ -97,8 +97,19 @@ def deterministic_mode(enabled: bool) -> Iterator[None]:
         torch.backends.cudnn.benchmark, torch.backends.cudnn.deterministic = cudnn
 
 
+def cpu_has_native_bf16() -> bool:
+    """The start-up probe: does oneDNN run bfloat16 natively here (AVX512-BF16 / AMX)?"""
+    return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
 def autocast_dtype(config: TrainConfig, device: torch.device) -> torch.dtype | None:
-    """Autocast dtype on CUDA (bfloat16 falls back to float16 on GPUs without it); None on CPU."""
+    """The autocast dtype of a run, None for full precision.
+
+    CUDA: with ``amp``, bfloat16 (float16 on GPUs without it) or float16 as ``amp_dtype`` says.
+    CPU: bfloat16 when ``cpu_bf16`` and the probe finds native bf16 kernels; never float16.
+    """
+    if device.type == "cpu":
+        return torch.bfloat16 if config.cpu_bf16 and cpu_has_native_bf16() else None
     if device.type != "cuda" or not config.amp:
         return None
     if config.amp_dtype == "bfloat16" and torch.cuda.is_bf16_supported():

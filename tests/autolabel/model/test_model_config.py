@@ -35,6 +35,11 @@ def test_presets() -> None:
     assert cpu.points_per_frame == 256
     assert cpu.seg_point_widths == (16, 16, 16, 32, 256)
     assert model_preset("cpu", kind="mvanilla").kind == "mvanilla"
+    wide = model_preset("cpu-wide")
+    assert wide.points_per_frame == cpu.points_per_frame
+    for name in ("seg_point_widths", "seg_head_widths", "encoder_point_widths", "encoder_global_widths",
+                 "head_hidden_widths", "refine_point_widths", "refine_global_widths"):  # fmt: skip
+        assert getattr(wide, name) == tuple(2 * w for w in getattr(cpu, name)), name
 
 
 def test_unknown_preset_is_an_error() -> None:

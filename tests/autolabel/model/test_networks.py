@@ -164,7 +164,10 @@ def test_a_few_steps_reduce_the_loss() -> None:
     inputs, targets = synthetic_pair(batch=8, points_per_frame=64, seed=7)
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     history = []
-    for _ in range(12):
+    # 20 steps: since the regressions no longer tune the segmentation's box-aware outputs
+    # (see test_box_regressions_do_not_train_the_segmentation), halving them on one batch takes
+    # 20 steps (0.29 of 0.69) instead of 12 (0.53 at 12).
+    for _ in range(20):
         losses = criterion(model(inputs), targets, inputs.valid)
         optimizer.zero_grad()
         losses["loss"].backward()
@@ -174,3 +177,21 @@ def test_a_few_steps_reduce_the_loss() -> None:
     assert regression[-1] < 0.5 * regression[0]
     assert history[-1]["loss"] < history[0]["loss"]
     assert history[-1]["motion_cls"] < history[0]["motion_cls"]
+
+
+def test_box_regressions_do_not_train_the_segmentation() -> None:
+    """The defect behind the cpu preset's flat segmentation loss: the four box regressions
+    reached the segmentation network through the predicted box-aware distances that stages I
+    and II read, and outweighed its own cross-entropy (0.61 after 16k samples, the constant
+    predictor's 0.64). Only L_seg and L_box_aware may train it; the points keep their gradient."""
+    torch.manual_seed(0)
+    config = model_preset("cpu")
+    model, criterion = build_model(config).train(), build_criterion(config)
+    inputs, targets = synthetic_pair(batch=4, points_per_frame=64, seed=3)
+    inputs.points.requires_grad_(True)
+    terms = criterion(model(inputs), targets, inputs.valid)
+    sum(terms[name] for name in ("motion", "prev", "coarse", "box")).backward()
+    for name, parameter in model.segmentation.named_parameters():
+        assert parameter.grad is None or parameter.grad.abs().sum() == 0, name
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.parameters())
+    assert inputs.points.grad is not None and inputs.points.grad.abs().sum() > 0

@@ -127,9 +127,13 @@ def test_cycle_loss_back_propagates_into_m2track() -> None:
     result = cycle_consistency(network, first, second, boxes, search, torch.Generator().manual_seed(0))
     assert torch.isfinite(result.loss) and result.loss.item() > 0
     result.loss.backward()
-    grads = [p.grad for p in network.parameters() if p.requires_grad]
+    # Every stage after the segmentation learns from the cycle; the segmentation learns from its
+    # own losses only (its box-aware outputs enter the stages detached, its mask is a hard decision).
+    named = [(name, p.grad) for name, p in network.named_parameters() if p.requires_grad]
+    grads = [g for name, g in named if not name.startswith("segmentation.")]
     assert all(g is not None and torch.all(torch.isfinite(g)) for g in grads)
     assert sum(float(g.abs().sum()) for g in grads) > 0
+    assert all(g is None for name, g in named if name.startswith("segmentation."))
 
 
 def _m2track_pair_batch(n: int) -> tuple[torch.nn.Module, SearchRegionConfig, list, list, torch.Tensor]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -123,3 +125,23 @@ def test_probabilities_outside_zero_one_are_errors() -> None:
         config_from_dict(AugmentConfig, {"motion_probability": 1.5})
     with pytest.raises(ConfigError, match="unknown key"):
         config_from_dict(AugmentConfig, {"rotation_deg": 10})
+
+
+def test_ego_augmentation_shifts_the_whole_current_sweep_and_its_box() -> None:
+    """Another ego speed: every point of sweep t and its box move by one translation, so the
+    target's points stay in its box, frame t-1 stays, and the motion target changes by that shift."""
+    points = _scene(5)
+    config = replace(AugmentConfig(), motion_probability=0.0, temporal_flip_probability=0.0, ego_probability=1.0)
+    pair = augment_pair(points, points, BOX, BOX, np.random.default_rng(3), config)
+    shift = pair.gt_cur[:2] - BOX[:2]
+    assert 0 < abs(shift[0]) <= config.ego_shift_m and abs(shift[1]) <= config.ego_lateral_shift_m
+    np.testing.assert_allclose(pair.gt_cur[2:], BOX[2:])
+    np.testing.assert_allclose(pair.cur_points[:, :2] - points[:, :2], np.broadcast_to(shift, (len(points), 2)),
+                               atol=1e-5)  # fmt: skip
+    np.testing.assert_array_equal(pair.prev_points, points)
+    inside = geometry.points_in_box(points[:, :3], BOX)
+    np.testing.assert_array_equal(geometry.points_in_box(pair.cur_points[:, :3], pair.gt_cur), inside)
+    # Off (the default): sweep t and its box stay where they are.
+    plain = augment_pair(points, points, BOX, BOX, np.random.default_rng(3), replace(config, ego_probability=0.0))
+    np.testing.assert_array_equal(plain.gt_cur, BOX)
+    assert plain.cur_points is points
