@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint clean system
+.PHONY: demo test lint clean system pretrained
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/pytest
+
+# The tracker that ships in autolabel/pretrained/ (40-50 minutes on one thread; commit the file).
+pretrained: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/autolabel pretrain --out autolabel/pretrained/m2track_cpu.pt --threads 1
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

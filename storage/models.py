@@ -4,7 +4,8 @@ One immutable file per model, written once (storage.runs.write_parquet_once), be
 checkpoint a flow trains into the model's folder::
 
     ROOT/models/model=<model_id>/model.parquet    1 row (MODEL_SCHEMA)
-    ROOT/models/model=<model_id>/checkpoint.pt    where flows put the weights (model_checkpoint_path)
+    ROOT/models/model=<model_id>/checkpoint.pt    where flows put the weights (model_checkpoint_path),
+                                                  or copy_checkpoint copies a file from elsewhere
 
 A model becomes visible when its row is written, after its checkpoint is complete; registering
 an id again writes nothing, so re-running a training run adds no model. A killed training run
@@ -15,6 +16,9 @@ the model it started from (SEMIM's mixed-training model names its pre-trained mo
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -25,6 +29,7 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from storage.atomic import fsync_path
 from storage.layout import SEED_NAME, MissingFromStore, Store, check_name
 from storage.runs import write_parquet_once
 
@@ -66,6 +71,28 @@ def model_dir(store: Store, model_id: str) -> Path:
 def model_checkpoint_path(store: Store, model_id: str) -> Path:
     """Where a flow writes the checkpoint of model ``model_id`` before registering it."""
     return model_dir(store, model_id) / CHECKPOINT_FILE
+
+
+def copy_checkpoint(store: Store, model_id: str, source: str | Path) -> Path:
+    """Copy checkpoint file ``source`` to model ``model_id``'s folder (atomically); -> the copy.
+
+    For a model whose weights live outside the store (a checkpoint shipped with the package):
+    the store then holds everything it names. An existing copy is kept when it has the same
+    size (ids of such models are named by their content, so it is the same file).
+    """
+    source, target = Path(source), model_checkpoint_path(store, model_id)
+    if target.is_file() and target.stat().st_size == source.stat().st_size:
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    temporary = target.with_name(f".{target.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:12]}")
+    try:
+        shutil.copyfile(source, temporary)
+        fsync_path(temporary)
+        os.replace(temporary, target)  # a reader sees the old file or the whole new one
+    finally:
+        temporary.unlink(missing_ok=True)
+    fsync_path(target.parent)
+    return target
 
 
 def register_model(
