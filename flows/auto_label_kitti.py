@@ -7,12 +7,14 @@
    content is ingested once, whatever the run), and the tracks of ``init`` (KITTI label_02
    lines) are stored as the human-reviewed tracks of run ``<run id>.init``.
 2. Without ``adapt``: ``auto_label`` follows them with the model (``model_id`` or
-   ``checkpoint``): from each first box over its labelled span (``to_end``: to the last frame),
-   or, with keyframes K, keeping every K-th labelled box and the last and filling between.
+   ``checkpoint``; neither: the shipped model, flows.pretrained): from each first box over
+   its labelled span (``to_end``: to the last frame), or, with keyframes K, keeping every
+   K-th labelled box and the last and filling between.
 3. With ``adapt``: ``semim`` in offline mode first, the sequence as the unlabelled set (only the
    first box of each init track, followed to the sequence's end) and ``labelled`` (a stored
-   dataset) or a simulated dataset as the labelled set, starting from model ``model_id`` when
-   given; its final model then labels the sequence as in 2.
+   dataset) or a simulated dataset as the labelled set, starting from model ``model_id`` (by
+   default the shipped model; ``pretrain``: pre-trained on the labelled set); its final model
+   then labels the sequence as in 2.
 4. The labels are written to OUT/SEQ.txt (label_02 lines with a score column, atomically).
 """
 
@@ -30,15 +32,20 @@ from autolabel.errors import InputError
 from autolabel.sim.simulate import simulate_dataset
 from flows.auto_label import auto_label
 from flows.io_retries import IO_RETRIES
+from flows.pretrained import default_model
 from flows.run_records import begin_run, child_run_id
 from flows.semim import semim
 from flows.tasks_store import read_init_tracks, run_metrics
+from flows.tasks_track import Labeller
 from flows.tasks_train import Preset
 from storage.ingest import ingest_kitti, kitti_fingerprint
 from storage.layout import Store
 from storage.tracks import write_tracks
 
 SIMULATION_DONE = ".complete"
+ADAPT_MIXED_EPOCHS = 6
+"""Epochs of ``--adapt``'s mixed stage when it fine-tunes a model (``mixed_init="parent"``): about
+1.2 minutes each for a 154-frame sequence on 2 cores, so that adaptation ends within 20 minutes."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +124,8 @@ def auto_label_kitti(
     sim_sequences: int = 3,
     sim_frames: int = 60,
     seed: int = 0,
+    pretrain: bool = False,
+    labeller: Labeller = "offline",
     run_id: str | None = None,
     store_root: str | None = None,
 ) -> KittiLabels:
@@ -128,8 +137,14 @@ def auto_label_kitti(
         raise InputError(init_path, "no such label file")
     if adapt and checkpoint is not None:
         raise InputError(None, "--adapt starts from a registered model (--model), not a checkpoint file")
-    if not adapt and (model_id is None) == (checkpoint is None):
-        raise InputError(None, "give exactly one of a registered model (--model) or --checkpoint, or --adapt")
+    if model_id is not None and checkpoint is not None:
+        raise InputError(None, "give at most one of a registered model (--model) or --checkpoint "
+                         "(neither: the shipped model)")  # fmt: skip
+    if pretrain and (not adapt or model_id is not None):
+        raise InputError(None, "--pretrain goes with --adapt and without --model (it replaces the model to start from)")
+    # The shipped model, unless a model or checkpoint is given (or none is needed); before the run records anything.
+    if not pretrain and (adapt or labeller != "registration"):
+        model_id = default_model(model_id, checkpoint, store_root)
     run = begin_run("auto_label_kitti", run_id, store_root)
     store_root = str(run.store.root)
     dataset = kitti_dataset_name(root, sequence)
@@ -148,15 +163,17 @@ def auto_label_kitti(
                 trained = [c for c in categories if c in CATEGORIES]
                 if not trained and "categories" not in (config or {}):
                     raise InputError(init_path, f"no object of {', '.join(CATEGORIES)} to adapt to")
-                overrides = {"categories": trained, **(config or {}), "mode": "offline"}
+                # From a model: fine-tune it for a few epochs (the paper's 30 from scratch take 36 minutes here).
+                tuning = {} if model_id is None else {"mixed_init": "parent", "mixed_epochs": ADAPT_MIXED_EPOCHS}
+                overrides = {"categories": trained, **tuning, **(config or {}), "mode": "offline"}
                 semim(source, dataset, preset, overrides,
                       unlabelled_sequences=[sequence], init_run_id=init_run, to_end=True,
                       pretrained_model=model_id, keyframes=keyframes, label_to_end=to_end,
                       run_id=semim_run, store_root=store_root)  # fmt: skip
             else:
                 auto_label(dataset, model_id=model_id, checkpoint=checkpoint, sequences=[sequence],
-                           keyframes=keyframes, to_end=to_end, init_run_id=init_run, run_id=label_run,
-                           store_root=store_root)  # fmt: skip
+                           keyframes=keyframes, to_end=to_end, init_run_id=init_run, labeller=labeller,
+                           run_id=label_run, store_root=store_root)  # fmt: skip
             export_labels(run.store, dataset, sequence, label_run, root / "calib" / f"{sequence}.txt", Path(out))
     metrics = run_metrics(run.store, label_run)
     return KittiLabels(run.run_id, dataset, label_run, final_model, Path(out) / f"{sequence}.txt", metrics)

@@ -1,7 +1,15 @@
-"""Auto-labelling and evaluation compute tasks: a trained tracker follows each object of a sequence.
+"""Auto-labelling and evaluation compute tasks: each object of a sequence is followed from its init boxes.
 
 Without keyframes each object is followed from its first box over its labelled span (to the
-sequence's last frame with ``to_end``), the single-object-tracking protocol. With keyframes K
+sequence's last frame with ``to_end``) by one of three labellers (``Labeller``):
+
+- "offline" (the default): autolabel.refine.offline_labeller, a forward pass that registers each
+  object's accumulated template from motion priors (constant velocity and the tracker's
+  proposal), a backward pass that checks it (the confidence), then smoothing;
+- "registration": the same offline labeller without a network (the constant-velocity prior);
+- "online": the tracker alone, frame by frame (the single-object-tracking protocol).
+
+With keyframes K
 the boxes of every K-th labelled frame of each track (counting from its first) and its last
 labelled box are kept exactly and every frame between them is filled by registering the two
 keyframes' points forward and backward from the interpolated pose
@@ -14,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -25,12 +34,16 @@ from autolabel.errors import InputError
 from autolabel.metrics import aggregate, evaluate_predicted_track, report_to_dict
 from autolabel.network_tracker import NetworkTracker
 from autolabel.refine.keyframes import keyframe_track
+from autolabel.refine.offline_labeller import label_offline
 from autolabel.refine.registration_fill import fill_by_registration
 from autolabel.tracking import Tracker, TrackingConfig, TrackRequest, track
 from autolabel.train.checkpoint import load_checkpoint
 from flows.tasks_store import read_init_tracks
 from storage.frames import read_sequence
 from storage.layout import Store
+
+Labeller = Literal["offline", "registration", "online"]
+LABELLERS: tuple[str, ...] = ("offline", "registration", "online")
 
 
 def load_tracker(checkpoint: Path, device: str = "cpu") -> NetworkTracker:
@@ -51,15 +64,29 @@ def _joined(filled: Track, tail: Track) -> Track:
     )
 
 
-def _continue_to_end(sequence: Sequence, filled: list[Track], tracker: Tracker, config: TrackingConfig) -> list[Track]:
-    """Each track followed on from its last box to the sequence's last frame, all in one tracking call."""
+def follow(requests: list[TrackRequest], tracker: Tracker | None, config: TrackingConfig,
+           labeller: Labeller) -> list[Track]:  # fmt: skip
+    """One Track per request by ``labeller``; ``tracker`` is the offline labeller's motion prior
+    (None: model-free) and the online labeller itself."""
+    if not requests:
+        return []
+    if labeller == "online":
+        if tracker is None:
+            raise InputError(None, "the online labeller needs a tracker model")
+        return track(requests, tracker, config, progress=False)
+    return label_offline(requests, tracker if labeller == "offline" else None)
+
+
+def _continue_to_end(sequence: Sequence, filled: list[Track], tracker: Tracker | None, config: TrackingConfig,
+                     labeller: Labeller) -> list[Track]:  # fmt: skip
+    """Each track followed on from its last box to the sequence's last frame, all in one batched call."""
     last = len(sequence) - 1
     open_ended = [i for i, t in enumerate(filled) if t.frames[-1] < last]
     requests = [
         TrackRequest(sequence, t.track_id, t.category, int(t.frames[-1]), t.boxes[-1], last)
         for t in (filled[i] for i in open_ended)
     ]
-    tails = track(requests, tracker, config, progress=False) if requests else []
+    tails = follow(requests, tracker, config, labeller)
     joined = list(filled)
     for i, tail in zip(open_ended, tails, strict=True):
         joined[i] = _joined(filled[i], tail)
@@ -69,12 +96,17 @@ def _continue_to_end(sequence: Sequence, filled: list[Track], tracker: Tracker, 
 def label_sequence(
     sequence: Sequence,
     init: list[Track],
-    tracker: Tracker,
+    tracker: Tracker | None,
     config: TrackingConfig,
     keyframes: int | None = None,
     to_end: bool = False,
+    labeller: Labeller = "offline",
 ) -> list[Track]:
-    """Auto-label the objects of ``init`` on ``sequence``; one "auto" Track per non-empty init track."""
+    """Auto-label the objects of ``init`` on ``sequence``; one "auto" Track per non-empty init track.
+
+    tracker: the network (or a baseline); None for the model-free labellers ("registration",
+    keyframes filled by registration).
+    """
     init = [t for t in init if len(t)]
     if keyframes is None:
         last = len(sequence) - 1
@@ -83,10 +115,10 @@ def label_sequence(
                          last if to_end else int(t.frames[-1]))
             for t in init
         ]  # fmt: skip
-        return track(requests, tracker, config, progress=False) if requests else []
+        return follow(requests, tracker, config, labeller)
     keyed = [replace(keyframe_track(t, keyframes), run_id=None, model_id=None) for t in init]
     filled = [fill_by_registration(sequence, keys) for keys in keyed]
-    return _continue_to_end(sequence, filled, tracker, config) if to_end else filled
+    return _continue_to_end(sequence, filled, tracker, config, labeller) if to_end else filled
 
 
 @task(cache_policy=NO_CACHE)
@@ -94,21 +126,26 @@ def auto_label_sequence(
     store: Store,
     dataset: str,
     sequence: str,
-    checkpoint: Path,
+    checkpoint: Path | None,
     init_run_id: str | None = None,
     keyframes: int | None = None,
     to_end: bool = False,
     ensemble: bool = True,
     device: str = "cpu",
     threads: int = 1,
+    labeller: Labeller = "offline",
 ) -> list[Track]:
-    """Label one stored sequence from its init tracks (run ``init_run_id``'s, else ground truth)."""
+    """Label one stored sequence from its init tracks (run ``init_run_id``'s, else ground truth).
+
+    checkpoint: the tracker's weights; None with the model-free "registration" labeller.
+    """
     # A fixed, small torch pool: tasks run side by side, and oversubscribed cores slow torch 10x.
     torch.set_num_threads(threads)
     init = read_init_tracks.fn(store, dataset, sequence, init_run_id)
-    tracker = load_tracker(checkpoint, device)
+    tracker = None if checkpoint is None or labeller == "registration" else load_tracker(checkpoint, device)
     config = TrackingConfig(ensemble_frames=3 if ensemble else 2)
-    return label_sequence(read_sequence(store, dataset, sequence), init, tracker, config, keyframes, to_end)
+    sweeps = read_sequence(store, dataset, sequence)
+    return label_sequence(sweeps, init, tracker, config, keyframes, to_end, labeller)
 
 
 @task(cache_policy=NO_CACHE)

@@ -23,6 +23,7 @@ from autolabel.train.config import TrainConfig, train_preset
 SemimMode = Literal["semi", "uda", "offline"]
 SEMIM_MODES: tuple[str, ...] = ("semi", "uda", "offline")
 SEMIM_PRESETS: tuple[str, ...] = ("paper", "cpu", "tiny")
+MixedInit = Literal["scratch", "parent"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,9 @@ class SemimConfig:
     cycle_reach_m: points of a cycle sample are kept this much farther out than the search
         region, so that the backward search region around the forward box is complete as long
         as the forward box lies within that distance of the reference box.
+    mixed_init: where the mixed stage's weights start: "scratch" (a new network, the paper's
+        recipe) or "parent" (fine-tuning the model that made the pseudo labels: what
+        ``auto-label --adapt`` does with the shipped model, in a few epochs instead of 30).
     model / train: the network and the optimisation of both stages (epochs and, for the mixed
         stage, gradient clipping replaced as said above).
     tracking: the tracking loop that produces the pseudo labels.
@@ -73,11 +77,14 @@ class SemimConfig:
     pseudo_min_confidence: float | None = None
     grad_clip_norm: float | None = 1.0
     cycle_reach_m: float = 2.0
+    mixed_init: MixedInit = "scratch"
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
     def __post_init__(self) -> None:
+        if self.mixed_init not in ("scratch", "parent"):
+            raise ConfigError(f"SemimConfig.mixed_init: expected 'scratch' or 'parent', got {self.mixed_init!r}")
         if self.mode not in SEMIM_MODES:
             raise ConfigError(f"SemimConfig.mode: expected one of {SEMIM_MODES}, got {self.mode!r}")
         names = tuple(self.categories)

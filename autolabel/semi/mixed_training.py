@@ -34,7 +34,7 @@ from autolabel.semi.config import SemimConfig
 from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset, pseudo_pair_specs
 from autolabel.semi.mixed_epoch import MixedEpochStats, train_mixed_epoch
 from autolabel.semi.pseudo_label import confident_prefixes
-from autolabel.train.checkpoint import TrainingData, save_checkpoint
+from autolabel.train.checkpoint import TrainingData, load_checkpoint, save_checkpoint
 from autolabel.train.config import TrainConfig
 from autolabel.train.distributed import DistributedContext, resolve_device
 from autolabel.train.engine import evaluate
@@ -95,6 +95,16 @@ def _log_row(stats: MixedEpochStats, report: OPEReport | None) -> dict[str, floa
     if report is not None:
         row.update(val_success=report.mean.success, val_precision=report.mean.precision)
     return row
+
+
+def parent_weights(parent: str | Path | None, model_config: ModelConfig) -> dict[str, torch.Tensor]:
+    """The state dict of checkpoint ``parent``, which must hold a ``model_config`` network."""
+    if parent is None or not Path(parent).is_file():
+        raise InputError(None if parent is None else Path(parent), "mixed_init 'parent' needs the parent checkpoint")
+    loaded = load_checkpoint(parent)
+    if loaded.model_config != model_config:
+        raise InputError(Path(parent), "mixed_init 'parent': the parent's network differs from the configured one")
+    return loaded.model.state_dict()
 
 
 def mixed_train(
@@ -170,8 +180,10 @@ def mixed_train(
                 "semim_config": config_to_dict(semim_config),
             }
 
-            torch.manual_seed(config.seed)  # the initial weights: a new model, not the parent's
+            torch.manual_seed(config.seed)  # the initial weights: a new model, unless fine-tuning the parent
             model = build_model(model_config).to(device)
+            if semim_config.mixed_init == "parent":
+                model.load_state_dict(parent_weights(parent, model_config))
             criterion = build_criterion(model_config).to(device)
             optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
             scheduler = torch.optim.lr_scheduler.StepLR(optimizer, config.lr_decay_epochs, config.lr_decay_rate)

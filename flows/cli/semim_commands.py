@@ -1,9 +1,9 @@
 """`autolabel semim` and `autolabel auto-label`: the SEMIM and auto-labelling Prefect flows from the shell.
 
-    autolabel semim --labeled DATASET --unlabeled DATASET --preset cpu
-    autolabel auto-label --dataset NAME --model MODEL_ID [--keyframes K]
+    autolabel semim --labeled DATASET --unlabeled DATASET --preset cpu [--pretrained MODEL_ID | --pretrain]
+    autolabel auto-label --dataset NAME [--model MODEL_ID | --checkpoint CKPT] [--keyframes K]
     autolabel auto-label --data KITTI_ROOT --sequence SEQ --init LABEL_FILE --out PRED_DIR
-                         [--adapt] [--keyframes K] [--to-end] [--model MODEL_ID | --checkpoint CKPT]
+                         [--adapt [--pretrain]] [--keyframes K] [--to-end] [--model MODEL_ID | --checkpoint CKPT]
 
 Each command runs the same flow a deployment runs (flows.semim.semim, flows.auto_label.auto_label,
 flows.auto_label_kitti.auto_label_kitti), in this process: without PREFECT_API_URL Prefect starts
@@ -14,6 +14,8 @@ from its first) and its last box are kept as they are and every frame between is
 holding only keyframes: --keyframes 1). --adapt first adapts a model to the sequence with SEMIM
 in offline mode (its unlabelled set: the sequence with only the first box of each init track;
 its labelled set: --labeled, or a simulated dataset generated for it), starting from --model.
+Without --model / --checkpoint (semim: --pretrained) the shipped model is used, registered in
+the store on first use (flows.pretrained); --pretrain pre-trains on the labelled set instead.
 """
 
 from __future__ import annotations
@@ -33,6 +35,12 @@ class PresetOption(StrEnum):
     cpu = "cpu"
     paper = "paper"
     tiny = "tiny"
+
+
+class LabellerOption(StrEnum):
+    offline = "offline"
+    registration = "registration"
+    online = "online"
 
 
 StoreOption = Annotated[
@@ -73,16 +81,24 @@ def semim_command(
     preset: Annotated[PresetOption, typer.Option("--preset", help="cpu, paper or tiny (tests).")] = PresetOption.cpu,
     labeled_sequences: Annotated[list[str] | None, typer.Option("--labeled-sequences")] = None,
     unlabeled_sequences: Annotated[list[str] | None, typer.Option("--unlabeled-sequences")] = None,
-    pretrained: Annotated[str | None, typer.Option("--pretrained", help="Registered model to start from.")] = None,
+    pretrained: Annotated[
+        str | None, typer.Option("--pretrained", help="Registered model to start from (default: the shipped model).")
+    ] = None,
+    pretrain: Annotated[bool, typer.Option("--pretrain", help="Pre-train on --labeled instead.")] = False,
     to_end: Annotated[bool, typer.Option("--to-end", help="Pseudo-label each object to the last frame.")] = False,
     config: ConfigOption = None,
     store: StoreOption = None,
     run_id: RunIdOption = None,
 ) -> None:
     """SEMIM: pre-train on --labeled, pseudo-label --unlabeled, train a new model on both."""
+    from flows.pretrained import default_model
     from flows.semim import semim  # imported here: Prefect and the flows load in seconds
 
     try:
+        if pretrain and pretrained is not None:
+            raise InputError(None, "give --pretrained MODEL or --pretrain, not both")
+        # The flow pre-trains when given no model; the command starts from the shipped one.
+        pretrained = None if pretrain else default_model(pretrained, None, _store(store))
         result = semim(
             labeled, unlabeled, preset.value, read_overrides(config), split_names(labeled_sequences),
             split_names(unlabeled_sequences), to_end=to_end, pretrained_model=pretrained,
@@ -116,6 +132,14 @@ def auto_label_command(
     sim_sequences: Annotated[int, typer.Option("--sim-sequences", min=1, help="--adapt: simulated sequences.")] = 3,
     sim_frames: Annotated[int, typer.Option("--sim-frames", min=2, help="--adapt: sweeps per one.")] = 60,
     seed: Annotated[int, typer.Option("--seed", help="--adapt: seed of the simulation.")] = 0,
+    pretrain: Annotated[
+        bool, typer.Option("--pretrain", help="--adapt: pre-train on the labelled set, not the shipped model.")
+    ] = False,
+    labeller: Annotated[
+        LabellerOption,
+        typer.Option("--labeller", help="offline: registration passes with the model's motion prior, fused and "
+                     "smoothed; registration: the same with no model; online: the model frame by frame."),
+    ] = LabellerOption.offline,
     store: StoreOption = None,
     run_id: RunIdOption = None,
 ) -> None:
@@ -127,7 +151,9 @@ def auto_label_command(
             if adapt or sequence or init or out:
                 raise InputError(None, "--adapt, --sequence, --init and --out go with --data, not --dataset")
             names = split_names(sequences)
-            _label_dataset(dataset, model, checkpoint, keyframes, to_end, names, init_run, store, run_id)
+            _label_dataset(
+                dataset, model, checkpoint, keyframes, to_end, names, init_run, labeller.value, store, run_id
+            )
         else:
             if dataset is not None or sequence is None or init is None or out is None:
                 raise InputError(data, "--data needs --sequence, --init and --out (and no --dataset)")
@@ -136,7 +162,7 @@ def auto_label_command(
             result = auto_label_kitti(
                 str(data), sequence, str(init), str(out), adapt, keyframes, to_end, model,
                 None if checkpoint is None else str(checkpoint), labeled, preset.value, read_overrides(config),
-                sim_sequences, sim_frames, seed, run_id=run_id, store_root=_store(store),
+                sim_sequences, sim_frames, seed, pretrain, labeller.value, run_id=run_id, store_root=_store(store),
             )  # fmt: skip
             typer.echo(f"{result.path}: labels of run {result.label_run_id} (model {result.model_id}), "
                        f"dataset {result.dataset}")  # fmt: skip
@@ -147,13 +173,14 @@ def auto_label_command(
 
 def _label_dataset(
     dataset: str, model: str | None, checkpoint: Path | None, keyframes: int | None, to_end: bool,
-    sequences: list[str] | None, init_run: str | None, store: Path | None, run_id: str | None,
+    sequences: list[str] | None, init_run: str | None, labeller: str, store: Path | None, run_id: str | None,
 ) -> None:  # fmt: skip
     from flows.auto_label import auto_label
 
     result = auto_label(
         dataset, model_id=model, checkpoint=None if checkpoint is None else str(checkpoint), sequences=sequences,
-        keyframes=keyframes, to_end=to_end, init_run_id=init_run, run_id=run_id, store_root=_store(store),
+        keyframes=keyframes, to_end=to_end, init_run_id=init_run, labeller=labeller, run_id=run_id,
+        store_root=_store(store),
     )  # fmt: skip
     typer.echo(f"run {result.run_id}: auto-labelled {', '.join(result.sequences)} of {result.dataset}")
     typer.echo(_metrics_line(result.metrics))

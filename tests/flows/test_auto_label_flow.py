@@ -83,8 +83,8 @@ def test_a_checkpoint_and_a_sequence_id_work_too_and_a_rerun_adds_nothing(store:
 
 def test_bad_requests_fail_with_input_errors_and_a_started_run_is_recorded_failed(store: Store) -> None:
     root = str(store.root)
-    with pytest.raises(InputError, match="exactly one of model_id"):
-        auto_label(LABELLED, run_id="al-bad-0", store_root=root)
+    with pytest.raises(InputError, match="at most one of model_id"):  # neither: the shipped model
+        auto_label(LABELLED, model_id=MODEL, checkpoint="m.pt", run_id="al-bad-0", store_root=root)
     assert read_run(store, "al-bad-0") is None  # refused before it started
     with pytest.raises(InputError, match="no model 'nope'"):
         auto_label(LABELLED, model_id="nope", run_id="al-bad-1", store_root=root)

@@ -49,8 +49,9 @@ def cli(store: Store):
 
 @pytest.fixture(scope="module")
 def semim_model(cli, store: Store) -> str:
+    # --pretrain: pre-train the tiny preset on "lab" (without it semim starts from the shipped model).
     code, out, err = cli("semim", "--labeled", LABELLED, "--unlabeled", UNLABELLED, "--preset", "tiny",
-                         "--run-id", "cli-semim")  # fmt: skip
+                         "--pretrain", "--run-id", "cli-semim")  # fmt: skip
     assert code == 0, err
     assert "model cli-semim.mixed (from cli-semim.pretrain)" in out and "pseudo_tracks" in out
     return "cli-semim.mixed"
@@ -79,6 +80,26 @@ def test_auto_label_a_stored_dataset_with_keyframes(cli, semim_model: str, store
         np.testing.assert_array_equal(label.frames, np.arange(track.frames[0], track.frames[-1] + 1))
         np.testing.assert_array_equal(label.boxes[np.searchsorted(label.frames, track.frames[::2])], track.boxes[::2])
         assert label.model_id == semim_model
+
+
+def test_keyframes_and_the_registration_labeller_need_no_model(cli, store: Store) -> None:
+    code, out, err = cli("auto-label", "--dataset", LABELLED, "--keyframes", "1", "--run-id", "cli-keys")
+    assert code == 0, err
+    conn = connect(store)
+    gt = {t.track_id: t for t in read_tracks(conn, LABELLED, "0000", source="ground_truth")}
+    keyed = read_tracks(conn, LABELLED, "0000", run_id="cli-keys")
+    assert sorted(t.track_id for t in keyed) == sorted(gt)
+    for label in keyed:  # every box is a keyframe: kept as labelled, and no model was used
+        np.testing.assert_array_equal(label.boxes[np.searchsorted(label.frames, gt[label.track_id].frames)],
+                                      gt[label.track_id].boxes)  # fmt: skip
+        assert label.model_id is None
+    code, out, err = cli("auto-label", "--dataset", LABELLED, "--labeller", "registration", "--run-id", "cli-reg")
+    assert code == 0, err
+    registered = read_tracks(conn, LABELLED, "0000", run_id="cli-reg")
+    assert sorted(t.track_id for t in registered) == sorted(gt)
+    assert all(t.model_id is None and t.scores[0] == 1.0 for t in registered)
+    code, _, err = cli("auto-label", "--dataset", LABELLED, "--labeller", "registration", "--model", "m")
+    assert code == 2 and "uses no model" in err
 
 
 def test_adapt_a_model_to_a_kitti_sequence_on_generated_simulated_data(

@@ -87,11 +87,25 @@ def test_first_boxes_keep_only_each_tracks_first_box(store: Store) -> None:
 def test_labelling_without_keyframes_follows_the_first_box_over_the_span_or_to_the_end() -> None:
     sequence, init = still_sequence(), [truth_track([2, 3, 4, 5])]
     config = TrackingConfig()
-    (span,) = label_sequence(sequence, init, ZeroMotionTracker(), config)
-    (to_end,) = label_sequence(sequence, init, ZeroMotionTracker(), config, to_end=True)
+    (span,) = label_sequence(sequence, init, ZeroMotionTracker(), config, labeller="online")
+    (to_end,) = label_sequence(sequence, init, ZeroMotionTracker(), config, to_end=True, labeller="online")
     np.testing.assert_array_equal(span.frames, [2, 3, 4, 5])
     np.testing.assert_array_equal(to_end.frames, np.arange(2, 10))
     np.testing.assert_allclose(span.boxes, np.tile(init[0].boxes[0], (4, 1)))  # zero motion: stays put
+
+
+def test_the_model_free_labellers_need_no_tracker_and_keep_a_still_object_put() -> None:
+    sequence, init = still_sequence(), [truth_track([2, 3, 4, 5])]
+    (offline,) = label_sequence(sequence, init, None, TrackingConfig(), to_end=True, labeller="registration")
+    np.testing.assert_array_equal(offline.frames, np.arange(2, 10))
+    # The cube never moves: registration keeps every box within a centimetre of the first one.
+    assert np.abs(offline.boxes[:, :3] - init[0].boxes[0, :3]).max() < 0.01
+    assert offline.scores[0] == 1.0 and np.all(offline.scores[1:] > 0.5)
+    (filled,) = label_sequence(sequence, init, None, TrackingConfig(), keyframes=2, to_end=True)
+    np.testing.assert_array_equal(filled.frames, np.arange(2, 10))
+    np.testing.assert_array_equal(filled.boxes[[0, 2, 3]], init[0].boxes[[0, 2, 3]])  # the keyframes
+    with pytest.raises(InputError, match="online labeller needs a tracker"):
+        label_sequence(sequence, init, None, TrackingConfig(), labeller="online")
 
 
 def test_keyframes_every_k_th_and_the_last_are_kept_and_the_gaps_filled() -> None:
@@ -104,7 +118,9 @@ def test_keyframes_every_k_th_and_the_last_are_kept_and_the_gaps_filled() -> Non
     assert np.all(label.scores[kept] == 1.0)
     # Between two keyframes each box lies between them (a blend of the forward and backward runs).
     assert truth.boxes[0, 0] <= label.boxes[1, 0] <= truth.boxes[3, 0]
-    (tail,) = label_sequence(sequence, [truth], ZeroMotionTracker(), TrackingConfig(), keyframes=3, to_end=True)
+    (tail,) = label_sequence(
+        sequence, [truth], ZeroMotionTracker(), TrackingConfig(), keyframes=3, to_end=True, labeller="online"
+    )
     np.testing.assert_array_equal(tail.frames, np.arange(1, 10))
     np.testing.assert_array_equal(tail.boxes[:7], label.boxes)
     np.testing.assert_allclose(tail.boxes[7:], np.tile(truth.boxes[6], (2, 1)))

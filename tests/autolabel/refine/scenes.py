@@ -80,3 +80,41 @@ class PoseFitTracker:
             boxes[k, :3] = centre
             boxes[k, 6] = torch.remainder(yaw + torch.pi, 2 * torch.pi) - torch.pi
         return Proposals(boxes=boxes, scores=torch.ones(len(batch), dtype=torch.float64))
+
+
+def turn_then_brake(n_turn: int = 16, n_brake: int = 12, speed: float = 1.2, radius: float = 14.0) -> np.ndarray:
+    """(n_turn + n_brake, 7) boxes of a car turning left at ``speed`` m/frame, then braking to 80 % a frame."""
+    boxes, x, y, yaw, v = [], 6.0, -8.0, np.pi / 2, speed
+    for i in range(n_turn + n_brake):
+        boxes.append([x, y, -0.95, *SIZE, wrap_angle(yaw)])
+        if i < n_turn:
+            yaw += v / radius
+        else:
+            v *= 0.8
+        x, y = x + v * np.cos(yaw), y + v * np.sin(yaw)
+    return np.array(boxes)
+
+
+def visible_surface(box: np.ndarray, n: int, rng: np.random.Generator, noise: float = 0.03) -> np.ndarray:
+    """(n, 3) random points on the faces of ``box`` that a sensor at the origin sees, and its roof."""
+    local = rng.uniform(-0.5, 0.5, (n, 3))
+    cos, sin = np.cos(-box[6]), np.sin(-box[6])
+    towards = np.array([-cos * box[0] + sin * box[1], -sin * box[0] - cos * box[1]])  # sensor, box frame
+    face = rng.integers(0, 3, n)
+    local[face == 0, 0] = 0.5 * np.sign(towards[0])
+    local[face == 1, 1] = 0.5 * np.sign(towards[1])
+    local[face == 2, 2] = 0.5
+    return box_to_world(local * box[[4, 3, 5]], box) + rng.normal(0.0, noise, (n, 3))
+
+
+def street_sequence(boxes: np.ndarray, object_points: int, seed: int = 0) -> Sequence:
+    """A fresh sweep per box: ground (z = -1.7 m), a parked car and ``object_points`` on the moving car."""
+    rng = np.random.default_rng(seed)
+    parked = np.array([4.0, 4.0, -0.95, *SIZE, 0.3])
+    frames = []
+    for index, box in enumerate(boxes):
+        ground = np.column_stack([rng.uniform(-5, 30, 6000), rng.uniform(-20, 20, 6000),
+                                  rng.normal(-1.7, 0.03, 6000)])  # fmt: skip
+        xyz = np.vstack([ground, visible_surface(box, object_points, rng), visible_surface(parked, 150, rng)])
+        frames.append(Frame(index, np.column_stack([xyz, np.ones(len(xyz))]).astype(np.float32), 0.1 * index))
+    return Sequence("street", frames)

@@ -73,10 +73,14 @@ def test_semim_loss_adds_a_differentiable_cycle_term(scenes, one_thread: None) -
     torch.testing.assert_close(terms["forward"], expected, rtol=1e-5, atol=1e-6)
 
     model.zero_grad()
-    terms["cycle"].backward()  # the cycle term alone reaches every stage of the network
-    for stage in ("segmentation", "encoder", "refine_encoder", "refine_head"):
+    terms["cycle"].backward()  # the cycle term alone reaches every stage after the segmentation
+    for stage in ("encoder", "refine_encoder", "refine_head"):
         grads = [p.grad for name, p in model.named_parameters() if name.startswith(stage + ".")]
         assert any(g is not None and g.abs().sum() > 0 for g in grads), stage
+    # The segmentation learns from its own losses only: its box-aware outputs enter the stages
+    # detached (autolabel.model.m2track) and its mask is a hard decision.
+    seg_grads = [p.grad for name, p in model.named_parameters() if name.startswith("segmentation.")]
+    assert all(g is None or g.abs().sum() == 0 for g in seg_grads)
 
     no_cycle = semim_loss(model, criterion, batch, cycle_weight=0.0, search=SEARCH)
     assert "cycle" not in no_cycle and no_cycle["loss"] is no_cycle["forward"]
@@ -186,3 +190,25 @@ def test_mixed_train_keeps_only_the_confident_prefix_of_each_pseudo_track(scenes
     with pytest.raises(InputError, match=r"no pseudo-labelled training pair .* first score below 0\.6"):
         strict = _config(pseudo_min_confidence=0.6)
         mixed_train([labelled], [scored], strict.model, strict.mixed_config(), strict, tmp_path / "s.pt")
+
+
+def test_mixed_init_parent_fine_tunes_the_parent_and_refuses_another_network(scenes, tmp_path: Path) -> None:
+    labelled, pseudo = scenes
+    config = replace(_config(), mixed_init="parent")
+    train = replace(config.mixed_config(), epochs=1, max_steps_per_epoch=1, lr=1e-12)
+    scratch = mixed_train([labelled], [pseudo], config.model, train, replace(config, mixed_init="scratch"),
+                          tmp_path / "parent.pt", progress=False)  # fmt: skip
+    # A second, differently seeded run started from that checkpoint: with a vanishing learning
+    # rate it ends where the parent was (BatchNorm statistics aside), not at its own seed's weights.
+    tuned = mixed_train([labelled], [pseudo], config.model, replace(train, seed=7), config, tmp_path / "tuned.pt",
+                        parent=tmp_path / "parent.pt", progress=False)  # fmt: skip
+    parent = load_checkpoint(tmp_path / "parent.pt").model.state_dict()
+    for name, tensor in tuned.model.state_dict().items():
+        if "running" not in name and "num_batches" not in name:
+            torch.testing.assert_close(tensor, parent[name], rtol=0, atol=1e-6, msg=name)
+    assert scratch.model is not tuned.model
+    other = replace(config, model=replace(config.model, points_per_frame=32))
+    with pytest.raises(InputError, match="the parent's network differs"):
+        mixed_train([labelled], [pseudo], other.model, train, other, tmp_path / "x.pt", parent=tmp_path / "parent.pt")
+    with pytest.raises(InputError, match="needs the parent checkpoint"):
+        mixed_train([labelled], [pseudo], config.model, train, config, tmp_path / "y.pt")
