@@ -163,7 +163,8 @@ def _fuse(
     config: OfflineLabellerConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(T, 7) forward boxes and (T,) confidence, with an optional backward run over the first
-    T_b <= T frames -> fused (T, 7) boxes and (T,) confidence (1 on the given first box)."""
+    T_b <= T frames -> (T, 7) boxes (blended with the backward run only with ``fuse_backward``)
+    and (T,) confidence (1 on the given first box)."""
     boxes, confidence = forward_boxes.copy(), forward_conf * 0.5
     if backward is not None:
         backward_boxes, backward_conf = backward
