@@ -45,7 +45,8 @@ from storage.tracks import write_tracks
 SIMULATION_DONE = ".complete"
 ADAPT_MIXED_EPOCHS = 6
 """Epochs of ``--adapt``'s mixed stage when it fine-tunes a model (``mixed_init="parent"``): about
-1.2 minutes each for a 154-frame sequence on 2 cores, so that adaptation ends within 20 minutes."""
+1.3 minutes each for a 154-frame, 15-track sequence on 2 cores, where the whole ``--adapt`` run
+took 590 s from a fresh store (the paper's 30 epochs from scratch took 36 minutes alone)."""
 
 
 @dataclass(frozen=True)
