@@ -116,6 +116,25 @@ class ModelConfig:
             )
 
 
+WIDTH_FIELDS: tuple[str, ...] = (
+    "seg_point_widths",
+    "seg_head_widths",
+    "encoder_point_widths",
+    "encoder_global_widths",
+    "head_hidden_widths",
+    "refine_point_widths",
+    "refine_global_widths",
+)
+"""The ModelConfig fields that hold layer widths."""
+
+
+def _narrowed(kind: ModelKind, divisor: int, points_per_frame: int) -> ModelConfig:
+    """The paper's network on ``points_per_frame`` points with every layer width divided by ``divisor``."""
+    paper = ModelConfig(kind=kind)
+    widths = {name: tuple(width // divisor for width in getattr(paper, name)) for name in WIDTH_FIELDS}
+    return replace(paper, points_per_frame=points_per_frame, **widths)
+
+
 def model_preset(name: str, kind: ModelKind = "m2track") -> ModelConfig:
     """The named preset for ``kind``.
 
@@ -129,27 +148,7 @@ def model_preset(name: str, kind: ModelKind = "m2track") -> ModelConfig:
     if name == "paper":
         return ModelConfig(kind=kind)
     if name == "cpu":
-        return replace(
-            ModelConfig(kind=kind),
-            points_per_frame=256,
-            seg_point_widths=(16, 16, 16, 32, 256),
-            seg_head_widths=(128, 64, 32, 32),
-            encoder_point_widths=(16, 32, 64, 128),
-            encoder_global_widths=(128, 64),
-            head_hidden_widths=(32, 32, 32),
-            refine_point_widths=(16, 32, 64, 128),
-            refine_global_widths=(128, 64),
-        )
+        return _narrowed(kind, divisor=4, points_per_frame=256)
     if name == "cpu-wide":
-        return replace(
-            ModelConfig(kind=kind),
-            points_per_frame=256,
-            seg_point_widths=(32, 32, 32, 64, 512),
-            seg_head_widths=(256, 128, 64, 64),
-            encoder_point_widths=(32, 64, 128, 256),
-            encoder_global_widths=(256, 128),
-            head_hidden_widths=(64, 64, 64),
-            refine_point_widths=(32, 64, 128, 256),
-            refine_global_widths=(256, 128),
-        )
+        return _narrowed(kind, divisor=2, points_per_frame=256)
     raise ConfigError(f"unknown model preset {name!r}; valid presets: {list(PRESETS)}")
