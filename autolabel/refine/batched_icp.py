@@ -71,10 +71,10 @@ def crop_around_boxes(
     """Points of one sweep near each box, in that box's canonical frame, ground cut.
 
     points: (N, C >= 3) float32 sweep (LiDAR frame); boxes: (B, 7) float64 (LiDAR frame).
-    margin: metres the box grows on every side but the bottom, one for all or (B,) per box; points lower than
-    ``ground_clearance`` above the box's bottom are the ground and dropped.
+    margin: metres the box grows on every side but the bottom, one for all or (B,) per box;
+    points lower than ``ground_clearance`` above the box's bottom are the ground and dropped.
     Returns (B, capacity, 3) float32 canonical coordinates (0 where padded) and (B, capacity)
-    bool valid; a box with more points than ``capacity`` keeps a hashed random subset of them.
+    bool valid; a box with more points than ``capacity`` keeps a random subset (seeded by ``seed``).
     """
     batch = boxes.shape[0]
     out = torch.zeros(batch, capacity, 3, dtype=torch.float32, device=boxes.device)
