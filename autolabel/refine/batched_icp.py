@@ -81,15 +81,18 @@ def crop_around_boxes(
     valid = torch.zeros(batch, capacity, dtype=torch.bool, device=boxes.device)
     if batch == 0 or len(points) == 0:
         return out, valid
-    xyz = points[:, :3].to(boxes.device, torch.float64)
+    xyz = points[:, :3].to(boxes.device)
     half = boxes[:, [4, 3, 5]] / 2  # l, w, h halves along the box's x, y, z
     grow = torch.as_tensor(margin, dtype=torch.float64, device=boxes.device).expand(batch)[:, None]  # (B, 1)
-    reach = torch.linalg.vector_norm(half[:, :2] + grow, dim=1) + 1e-3
-    # A slab on x first: the exact test then runs on a few thousand (point, box) candidates.
-    point_index, box_index = ((xyz[:, 0:1] - boxes[:, 0]).abs() <= reach).nonzero(as_tuple=True)
-    near_y = (xyz[point_index, 1] - boxes[box_index, 1]).abs() <= reach[box_index]
+    # The slabs run in the sweep's own float32 (the 1 mm of slack covers its rounding): only the few
+    # thousand (point, box) candidates they keep are taken to float64 for the exact test.
+    reach = (torch.linalg.vector_norm(half[:, :2] + grow, dim=1) + 1e-3).to(xyz.dtype)
+    centre = boxes[:, :2].to(xyz.dtype)
+    point_index, box_index = ((xyz[:, 0:1] - centre[:, 0]).abs() <= reach).nonzero(as_tuple=True)
+    near_y = (xyz[point_index, 1] - centre[box_index, 1]).abs() <= reach[box_index]
     point_index, box_index = point_index[near_y], box_index[near_y]
-    local = world_to_box(xyz[point_index].unsqueeze(1), boxes[box_index]).squeeze(1)  # (K, 3)
+    candidates = xyz[point_index].to(torch.float64).unsqueeze(1)
+    local = world_to_box(candidates, boxes[box_index]).squeeze(1)  # (K, 3)
     grown = half[box_index] + grow[box_index]
     keep = (local[:, 0].abs() <= grown[:, 0]) & (local[:, 1].abs() <= grown[:, 1])
     keep &= (local[:, 2] <= grown[:, 2]) & (local[:, 2] > -half[box_index, 2] + ground_clearance)
