@@ -1,0 +1,53 @@
+"""``autolabel store check``: find damaged write units, and move them aside with ``--quarantine``.
+
+    autolabel store check [--store ./data/store]               exit 0: every unit whole; 1: damaged
+    autolabel store check --quarantine                          move damaged units to ROOT/_quarantine/
+
+Every unit's files are read whole (every row of every table, the points file's length), so this
+finds what the API's quick check (footers, counts) finds and more. Each damaged unit is one line,
+``DATASET:SEQUENCE:UNIT: FILE: what is wrong``. After ``--quarantine`` the store serves cleanly;
+re-running the ingest (or the run) that wrote a quarantined unit writes it again.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from storage.layout import DEFAULT_STORE_ROOT, open_store
+from storage.store_check import check_store, quarantine
+
+
+def check(
+    store_root: Path = typer.Option(
+        DEFAULT_STORE_ROOT, "--store", envvar="AUTOLABEL_STORE_ROOT", help="Store root folder."
+    ),
+    move_aside: bool = typer.Option(
+        False, "--quarantine", help="Move damaged units into ROOT/_quarantine/ so the store serves cleanly."
+    ),
+) -> None:
+    """Check every committed unit of the store; exit 1 and list the damaged ones."""
+    if not store_root.is_dir():
+        typer.echo(f"error: {store_root}: no store here (not a folder)", err=True)
+        raise typer.Exit(code=2)
+    store = open_store(store_root)
+    report = check_store(store, deep=True)
+    for problem in report.problems:
+        typer.echo(problem.describe())
+    if not report.problems:
+        typer.echo(f"store ok: {len(report.listing)} units, none damaged")
+        return
+    if move_aside:
+        moved = quarantine(store, report.problems)
+        typer.echo(f"moved {len(moved)} damaged units to {store.quarantine_dir}; re-run their ingest or run to repair")
+        return
+    typer.echo(f"{len(report.problems)} of {len(report.listing)} units damaged (--quarantine moves them aside)")
+    raise typer.Exit(code=1)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``store`` group (``store check``) to ``app``."""
+    group = typer.Typer(help="Check the store for damaged units and move them aside.", no_args_is_help=True)
+    group.command("check")(check)
+    app.add_typer(group, name="store")

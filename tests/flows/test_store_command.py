@@ -1,0 +1,71 @@
+"""`autolabel store check` on a real KITTI ingest: exit 1 and a list when damaged, quarantine, repair."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from click.testing import Result
+from typer.testing import CliRunner
+
+from flows.cli import app
+from storage.layout import open_store
+from storage.store_check import check_store
+from tests.storage.samples import small_kitti_root
+
+runner = CliRunner()
+
+
+def run(*args: str) -> Result:
+    return runner.invoke(app, list(args))
+
+
+def ingested(kitti_layout_root: Path, tmp_path: Path) -> tuple[Path, Path]:
+    src, store = small_kitti_root(kitti_layout_root, tmp_path / "kitti"), tmp_path / "store"
+    result = run(
+        "ingest", "--no-progress", "--format", "kitti", "--src", str(src), "--dataset", "k", "--store", str(store)
+    )
+    assert result.exit_code == 0, result.output
+    return src, store
+
+
+def truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[:100])
+
+
+def test_store_check_lists_damage_and_quarantine_then_reingest_repairs(kitti_layout_root: Path, tmp_path: Path) -> None:
+    src, store = ingested(kitti_layout_root, tmp_path)
+    clean = run("store", "check", "--store", str(store))
+    assert (clean.exit_code, clean.stdout) == (0, "store ok: 1 units, none damaged\n")
+    truncate(store / "sequences/dataset=k/sequence=0000/unit=ingest/frames.parquet")
+    damaged = run("store", "check", "--store", str(store))
+    assert damaged.exit_code == 1
+    lines = damaged.stdout.splitlines()
+    assert lines[0].startswith("k:0000:ingest: frames.parquet: not a readable Parquet file") and len(lines) == 2
+    moved = run("store", "check", "--quarantine", "--store", str(store))
+    assert moved.exit_code == 0 and "moved 1 damaged units" in moved.stdout
+    assert run("store", "check", "--store", str(store)).exit_code == 0
+    again = run(
+        "ingest", "--no-progress", "--format", "kitti", "--src", str(src), "--dataset", "k", "--store", str(store)
+    )
+    assert again.exit_code == 0 and "1 written" in again.stdout
+    assert check_store(open_store(store), deep=True).problems == ()
+
+
+def test_ingest_replace_repairs_a_damaged_unit_and_plain_ingest_says_how(
+    kitti_layout_root: Path, tmp_path: Path
+) -> None:
+    src, store = ingested(kitti_layout_root, tmp_path)
+    truncate(store / "sequences/dataset=k/sequence=0000/unit=ingest/sequence.parquet")
+    args = ["ingest", "--no-progress", "--format", "kitti", "--src", str(src), "--dataset", "k", "--store", str(store)]
+    plain = run(*args)
+    assert plain.exit_code == 2 and "Traceback" not in plain.output
+    assert "sequence k/0000 is damaged in the store (sequence.parquet: " in plain.stderr
+    replaced = run(*args, "--replace")
+    assert replaced.exit_code == 0, replaced.output
+    assert "0000: replaced" in replaced.stdout
+    assert run("store", "check", "--store", str(store)).exit_code == 0
+
+
+def test_store_check_of_a_missing_store_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    result = run("store", "check", "--store", str(tmp_path / "nothing"))
+    assert result.exit_code == 2 and result.stderr.strip().endswith("no store here (not a folder)")
