@@ -1,0 +1,98 @@
+"""Latency of the catalog, track page, review queue and export routes as the store grows.
+
+Each store (written by benchmarks/make_synthetic_store.py: N sequences of 1,000 boxes) is served
+by the real app (api.main.create_app) through fastapi's TestClient, in this process. Per store
+and route: the first request (cold: nothing cached) and the median of --repeats more (warm).
+
+    .venv/bin/python benchmarks/make_synthetic_store.py /tmp/s1000 --sequences 1000
+    .venv/bin/python benchmarks/bench_store_scale.py /tmp/s100 /tmp/s1000 /tmp/s10000 [--repeats 5]
+
+A route whose warm time grows with N where its answer does not (a sequence's page, one export)
+reads more of the store than it needs to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from fastapi.testclient import TestClient
+from make_synthetic_store import RUN_ID, dataset_name, sequence_name  # this folder (run as a script)
+
+from api.main import create_app
+from api.settings import Settings
+from storage.api_keys import create_key
+from storage.layout import open_store
+
+
+def _routes(num_sequences: int, num_datasets: int) -> dict[str, str]:
+    """Route name -> URL; the sequence is one in the middle of the store."""
+    middle = num_sequences // 2
+    sequence_id = f"{dataset_name(middle % num_datasets)}:{sequence_name(middle)}"
+    return {
+        "datasets": "/datasets",
+        "sequence": f"/sequences/{sequence_id}",
+        "track_page": f"/sequences/{sequence_id}/tracks?limit=50",
+        "review_queue": "/review-queue?limit=50",
+        "review_queue_sequence": f"/review-queue?limit=50&sequence_id={sequence_id}",
+        "export_openlabel": f"/sequences/{sequence_id}/export?format=openlabel&run_id={RUN_ID}",
+        "export_kitti": f"/sequences/{sequence_id}/export?format=kitti&run_id={RUN_ID}",
+    }
+
+
+def _timed(call: Callable[[], object]) -> float:
+    start = time.perf_counter()
+    call()
+    return (time.perf_counter() - start) * 1000.0
+
+
+def bench_store(root: Path, repeats: int) -> dict[str, object]:
+    """{"sequences": N, "startup_ms": ..., route: {"cold_ms", "warm_median_ms"}} for one store."""
+    store = open_store(root)
+    num_sequences = sum(1 for _ in store.sequences_dir.glob("dataset=synth*/sequence=*"))
+    num_datasets = sum(1 for _ in store.sequences_dir.glob("dataset=synth*"))
+    key = create_key(store, "read", "bench-scale")[1]
+    settings = Settings(store_root=root, data_roots=(root.parent,), exports_per_minute=1e6, export_burst=10_000)
+    start = time.perf_counter()
+    app = create_app(settings)
+    result: dict[str, object] = {"sequences": num_sequences, "startup_ms": (time.perf_counter() - start) * 1000}
+    headers = {"X-API-Key": key}
+    with TestClient(app) as client:
+
+        def get(url: str) -> None:
+            response = client.get(url, headers=headers)
+            if response.status_code != 200:
+                raise RuntimeError(f"{url}: {response.status_code} {response.text[:200]}")
+            _ = response.content
+
+        for name, url in _routes(num_sequences, num_datasets).items():
+            cold = _timed(lambda url=url: get(url))
+            warm = [_timed(lambda url=url: get(url)) for _ in range(repeats)]
+            result[name] = {"cold_ms": round(cold, 1), "warm_median_ms": round(statistics.median(warm), 1)}
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("stores", type=Path, nargs="+", help="stores made by make_synthetic_store.py")
+    parser.add_argument("--repeats", type=int, default=5, help="warm requests per route (the median is reported)")
+    parser.add_argument("--json", type=Path, help="also write the results here")
+    args = parser.parse_args(argv)
+    results = [bench_store(root, args.repeats) for root in args.stores]
+    names = [name for name in results[0] if isinstance(results[0][name], dict)]
+    print(f"{'route (warm median / cold, ms)':32s}" + "".join(f"{r['sequences']:>18,}" for r in results))
+    print(f"{'startup':32s}" + "".join(f"{r['startup_ms']:>18.0f}" for r in results))
+    for name in names:
+        cells = "".join(f"{r[name]['warm_median_ms']:>10.1f} /{r[name]['cold_ms']:>6.0f}" for r in results)
+        print(f"{name:32s}{cells}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
