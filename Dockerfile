@@ -36,6 +36,8 @@ COPY storage ./storage
 COPY flows ./flows
 COPY api ./api
 RUN pip install --no-deps .
+# The deployments `prefect deploy --all` registers from the worker (their entry points: flows/).
+COPY prefect.yaml ./
 
 # Runs as an unprivileged user; the shared data volume is mounted at /data.
 RUN useradd --create-home --uid 1000 autolabel && mkdir -p /data && chown autolabel /data

@@ -9,11 +9,16 @@ STAMP := $(VENV)/.installed
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-# open3d needs Debian's libusb; install it only where it is missing (we are root on these machines).
+# open3d needs Debian's libusb, and the review page's browser tests Debian's chromium (Playwright
+# never downloads one). Each is installed only where it is missing, after one apt-get update
+# (we are root on these machines).
 system:
-	@if ! ldconfig -p | grep -q libusb-1.0.so.0; then \
-		(apt-get update -qq && apt-get install -y -qq libusb-1.0-0) || \
-		{ echo "error: open3d needs libusb-1.0-0: apt-get install -y libusb-1.0-0" >&2; exit 1; }; \
+	@missing=""; \
+	ldconfig -p | grep -q libusb-1.0.so.0 || missing="$$missing libusb-1.0-0"; \
+	command -v chromium >/dev/null 2>&1 || missing="$$missing chromium"; \
+	if [ -n "$$missing" ]; then \
+		(apt-get update -qq && apt-get install -y -qq $$missing) || \
+		{ echo "error: autolabel needs Debian's$$missing: apt-get install -y$$missing" >&2; exit 1; }; \
 	fi
 
 # torch first, pinned to the CPU wheel on disk, so nothing below can pull a CUDA build.
@@ -26,8 +31,9 @@ $(STAMP): $(BIN)/python pyproject.toml | system
 demo: $(STAMP)
 	$(BIN)/autolabel demo --root data/demo
 
+# PYTEST_ARGS: extra pytest options (.ci/run passes --require-shared-data where ../shared exists).
 test: $(STAMP)
-	$(BIN)/pytest
+	$(BIN)/pytest $(PYTEST_ARGS)
 
 # The tracker that ships in autolabel/pretrained/ (40-50 minutes on one thread; commit the file).
 pretrained: $(STAMP)

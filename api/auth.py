@@ -13,6 +13,8 @@ from collections.abc import Awaitable, Callable
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, Security
+from fastapi.dependencies.models import Dependant
+from fastapi.routing import APIRoute
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 
 from storage.api_keys import ApiKey, KeyRing, Scope
@@ -33,10 +35,42 @@ def presented_key(request: Request) -> str | None:
     return request.headers.get("x-api-key", "").strip() or None
 
 
-def is_authenticated(request: Request) -> bool:
-    """Whether the request carries a known, unrevoked key (of any scope)."""
+def _needed_scope(dependant: Dependant) -> Scope | None:
+    """The scope a route's dependency tree checks ('write' wins over 'read'), or None."""
+    found: set[Scope] = set()
+    pending = [dependant]
+    while pending:
+        node = pending.pop()
+        found.update(scope for scope, check in _CHECKS.items() if node.call is check)
+        pending.extend(node.dependencies)
+    return "write" if "write" in found else "read" if "read" in found else None
+
+
+def refusal(request: Request) -> HTTPException | None:
+    """The 401/403 that the route's key check would raise for ``request``, or None when it passes.
+
+    Used where FastAPI answers before the dependencies run (a body that fails validation), so
+    that a missing key is still 401 and a read key on a write route still 403 (never 422).
+    """
+    route = request.scope.get("route")
+    needed = _needed_scope(route.dependant) if isinstance(route, APIRoute) else None  # others take no key
+    if needed is None:
+        return None
     presented = presented_key(request)
-    return presented is not None and request.app.state.autolabel.keys.verify(presented) is not None
+    if presented is None:
+        return _unauthorized("an API key is required: send 'Authorization: Bearer KEY' or 'X-API-Key: KEY'")
+    record = request.app.state.autolabel.keys.verify(presented)
+    if record is None:
+        return _unauthorized("unknown or revoked API key")
+    if not record.allows(needed):
+        return _forbidden(needed, record)
+    return None
+
+
+def _forbidden(scope: Scope, key: ApiKey) -> HTTPException:
+    return HTTPException(
+        status_code=403, detail=f"this needs a {scope} key; key {key.key_id!r} has scope {key.scope!r}"
+    )
 
 
 async def authenticate(
@@ -58,14 +92,12 @@ async def authenticate(
 def _require(scope: Scope) -> Callable[[ApiKey], Awaitable[ApiKey]]:
     async def check(key: Annotated[ApiKey, Depends(authenticate)]) -> ApiKey:
         if not key.allows(scope):
-            raise HTTPException(
-                status_code=403,
-                detail=f"this needs a {scope} key; key {key.key_id!r} has scope {key.scope!r}",
-            )
+            raise _forbidden(scope, key)
         return key
 
     return check
 
 
-ReadKey = Annotated[ApiKey, Depends(_require("read"))]
-WriteKey = Annotated[ApiKey, Depends(_require("write"))]
+_CHECKS: dict[Scope, Callable[[ApiKey], Awaitable[ApiKey]]] = {"read": _require("read"), "write": _require("write")}
+ReadKey = Annotated[ApiKey, Depends(_CHECKS["read"])]
+WriteKey = Annotated[ApiKey, Depends(_CHECKS["write"])]

@@ -7,8 +7,9 @@ dependency and its route on different threads, so routes take ``state.cursor()``
 
 from __future__ import annotations
 
+import asyncio
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated
 
 import duckdb
@@ -16,7 +17,7 @@ from fastapi import Depends, Path, Query, Request
 from fastapi.concurrency import run_in_threadpool
 
 from api.ids import RUN_ID_PATTERN, SEQUENCE_ID_EXAMPLE, SEQUENCE_ID_PATTERN, parse_sequence_id
-from api.limits import RunRateLimiter
+from api.limits import KeyRateLimiter
 from api.runs_backend import RunsBackend
 from api.schemas.tracks import Source
 from api.settings import Settings
@@ -37,9 +38,14 @@ class AppState:
     snapshots: SnapshotCache
     indexes: TrackIndexCache
     keys: KeyRing
-    run_limiter: RunRateLimiter
+    run_limiter: KeyRateLimiter
+    correction_limiter: KeyRateLimiter
+    export_limiter: KeyRateLimiter
     runs: RunsBackend | None
     exports: threading.BoundedSemaphore  # MCAP exports being written (each reads every frame)
+    # POST /runs counts the unfinished runs and starts one under this lock, so concurrent
+    # requests cannot all pass the count before any start (the queue limit holds in-process).
+    run_start: asyncio.Lock = field(default_factory=asyncio.Lock)
 
     def cursor(self) -> duckdb.DuckDBPyConnection:
         """The calling thread's DuckDB cursor over the store's views."""

@@ -1,10 +1,12 @@
-"""Request limits: the largest body accepted, and how fast one key may start runs.
+"""Request limits: the largest body accepted, and how fast one key may start runs, post
+corrections and export.
 
 BodySizeLimit is plain ASGI middleware: a declared Content-Length over the limit is refused
 before anything is read, and a body without one (chunked) is read up to the limit and refused
-past it, so no route ever holds an oversized body. RunRateLimiter is a token bucket per key:
-``burst`` runs back to back, then ``per_minute`` a minute; it lives in the API process (run
-one API process per deployment, or put a shared limiter in front of several).
+past it, so no route ever holds an oversized body. KeyRateLimiter is a token bucket per key:
+``burst`` requests back to back, then ``per_minute`` a minute (429 with Retry-After past it);
+it lives in the API process (run one API process per deployment, or put a shared limiter in
+front of several). The budgets are settings (api.settings: runs, corrections, exports).
 """
 
 from __future__ import annotations
@@ -87,10 +89,14 @@ class BodySizeLimit:
         await send({"type": "http.response.body", "body": body})
 
 
-class RunRateLimiter:
-    """A token bucket per key id: ``burst`` tokens, refilled at ``per_minute`` a minute."""
+class KeyRateLimiter:
+    """A token bucket per key id: ``burst`` tokens, refilled at ``per_minute`` a minute.
 
-    def __init__(self, per_minute: float, burst: int, clock: Callable[[], float] = time.monotonic) -> None:
+    what: what is limited, for the 429 message ("runs started", "corrections", "exports").
+    """
+
+    def __init__(self, what: str, per_minute: float, burst: int, clock: Callable[[], float] = time.monotonic) -> None:
+        self.what = what
         self.rate = per_minute / 60.0
         self.burst = burst
         self.clock = clock
@@ -107,7 +113,7 @@ class RunRateLimiter:
                 self._buckets[key_id] = (tokens, now)
                 wait = math.ceil((1.0 - tokens) / self.rate)
                 raise TooManyRequests(
-                    f"this key started too many runs: at most {self.burst} at once and "
+                    f"too many {self.what} with this key: at most {self.burst} back to back and "
                     f"{self.rate * 60:g} a minute; try again in {wait} s",
                     retry_after_s=wait,
                 )

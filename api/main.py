@@ -20,13 +20,13 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from api.auth import ReadKey
 from api.deps import AppState
 from api.errors import error_responses, install_error_handlers
-from api.limits import BodySizeLimit, RunRateLimiter
-from api.routes import datasets, exports, health, review, runs, sequences, tracks
+from api.limits import BodySizeLimit, KeyRateLimiter
+from api.routes import app_page, datasets, exports, frame_view, health, review, runs, sequences, tracks
 from api.runs_backend import RunsBackend
 from api.settings import Settings
 from api.track_index import TrackIndexCache
 from storage.api_keys import KeyRing
-from storage.connection import ThreadCursors, connect
+from storage.connection import StoreViews, ThreadCursors
 from storage.layout import open_store
 from storage.sequence_snapshot import SnapshotCache
 
@@ -68,6 +68,8 @@ def create_app(settings: Settings | None = None, *, runs_backend: RunsBackend | 
     """
     settings = settings if settings is not None else Settings()
     store = open_store(settings.store_root)
+    # Leaves damaged units out, so one bad file does not stop the API.
+    views = StoreViews(store, recheck_s=settings.store_recheck_s)
     if runs_backend is None and settings.prefect_api_url:
         from api.prefect_runs import PrefectRuns  # imports prefect (seconds), only when it is used
 
@@ -75,11 +77,13 @@ def create_app(settings: Settings | None = None, *, runs_backend: RunsBackend | 
     state = AppState(
         settings=settings,
         store=store,
-        cursors=ThreadCursors(connect(store)),
+        cursors=ThreadCursors(views.conn, views),
         snapshots=SnapshotCache(store, settings.snapshot_cache_size),
         indexes=TrackIndexCache(settings.snapshot_cache_size),
         keys=KeyRing(store),
-        run_limiter=RunRateLimiter(settings.runs_per_minute, settings.run_burst),
+        run_limiter=KeyRateLimiter("runs started", settings.runs_per_minute, settings.run_burst),
+        correction_limiter=KeyRateLimiter("corrections", settings.corrections_per_minute, settings.correction_burst),
+        export_limiter=KeyRateLimiter("exports", settings.exports_per_minute, settings.export_burst),
         runs=runs_backend,
         exports=threading.BoundedSemaphore(settings.max_running_exports),
     )
@@ -94,7 +98,7 @@ def create_app(settings: Settings | None = None, *, runs_backend: RunsBackend | 
     )
     app.state.autolabel = state
     install_error_handlers(app)
-    for module in (health, datasets, sequences, tracks, review, exports, runs):
+    for module in (health, datasets, sequences, frame_view, tracks, review, exports, runs, app_page):
         app.include_router(module.router)
     _add_docs(app, settings.public_docs)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)

@@ -4,7 +4,9 @@ The API only enqueues: ``run_deployment(name="<flow>/<deployment>", timeout=0)``
 run that a Prefect worker picks up, and returns at once. Runs started here are tagged
 ``autolabel-api`` so the queue limit counts exactly them. The client is built from the
 configured URL (never Prefect's ephemeral in-process server, which the default ``get_client()``
-would start when no URL is set). Any failure to reach the server is ServiceUnavailable (503).
+would start when no URL is set). A 4xx answer of the server to a start (parameters that do not
+fit the flow's schema: 409, 400, 422) is UpstreamRefused (422, with the server's reason); any
+failure to reach the server, and its 5xx, is ServiceUnavailable (503).
 Imported only when a Prefect URL is configured (importing prefect takes seconds).
 """
 
@@ -25,7 +27,7 @@ from prefect.client.schemas.objects import StateType
 from prefect.deployments import run_deployment
 from prefect.exceptions import ObjectNotFound, PrefectHTTPStatusError
 
-from api.errors import ServiceUnavailable
+from api.errors import ServiceUnavailable, UpstreamRefused
 from api.runs_backend import FlowRunInfo
 
 API_TAG = "autolabel-api"
@@ -61,6 +63,17 @@ class PrefectRuns:
     def _client(self) -> PrefectClient:
         return PrefectClient(self.api_url, httpx_settings={"timeout": self.timeout_s})
 
+    def _refusal(self, deployment: str, error: PrefectHTTPStatusError) -> UpstreamRefused | None:
+        """UpstreamRefused with the server's reason when it answered 4xx, else None."""
+        status = error.response.status_code
+        if not 400 <= status < 500:
+            return None
+        try:
+            reason = error.response.json().get("detail", error.response.text)
+        except ValueError:
+            reason = error.response.text
+        return UpstreamRefused(f"the Prefect server refused a run of {deployment!r} ({status}): {reason}")
+
     def _unreachable(self, error: Exception) -> ServiceUnavailable:
         return ServiceUnavailable(f"the Prefect API at {self.api_url} did not answer ({type(error).__name__})")
 
@@ -80,7 +93,10 @@ class PrefectRuns:
             raise ServiceUnavailable(
                 f"deployment {deployment!r} is not registered on the Prefect server; deploy the flows first"
             ) from error
-        except (httpx.HTTPError, PrefectHTTPStatusError, OSError) as error:
+        except PrefectHTTPStatusError as error:
+            refused = self._refusal(deployment, error)
+            raise (refused if refused is not None else self._unreachable(error)) from error
+        except (httpx.HTTPError, OSError) as error:
             raise self._unreachable(error) from error
         return _info(flow_run)
 

@@ -45,11 +45,25 @@ class Settings(BaseSettings):
     max_queued_runs: int = Field(8, ge=0, description="POST /runs answers 429 past this many unfinished runs.")
     runs_per_minute: float = Field(6.0, gt=0, description="Runs one key may start per minute (sustained).")
     run_burst: int = Field(3, ge=1, description="Runs one key may start back to back.")
+    corrections_per_minute: float = Field(
+        120.0, gt=0, description="Corrections one key may post per minute (sustained); more get 429."
+    )
+    correction_burst: int = Field(30, ge=1, description="Corrections one key may post back to back.")
+    exports_per_minute: float = Field(
+        30.0, gt=0, description="Exports (downloads and written files) one key may ask for per minute; more get 429."
+    )
+    export_burst: int = Field(10, ge=1, description="Exports one key may ask for back to back.")
     max_body_bytes: int = Field(1 << 20, ge=1024, description="Larger request bodies get 413.")
     max_running_exports: int = Field(2, ge=1, description="MCAP exports written at once; more get 429.")
     max_page_tracks: int = Field(1000, ge=1, description="Largest `limit` of a tracks page.")
     public_docs: bool = Field(False, description="Serve /docs and /openapi.json without a key.")
     snapshot_cache_size: int = Field(32, ge=1, description="Sequences kept in memory.")
+    store_recheck_s: float = Field(
+        2.0,
+        ge=0,
+        description="Seconds between full checks of the store's files (0: on every request); "
+        "commits are seen at once, a file damaged in place within this time.",
+    )
 
     @field_validator("data_roots", "cors_origins", mode="before")
     @classmethod

@@ -21,6 +21,10 @@ class InputError(ValueError):
             where = f"{where}:{line}"
         super().__init__(f"{where}: {message}")
 
+    def __reduce__(self) -> tuple[type[InputError], tuple[str | None, str, int | None]]:
+        # Rebuilt from its parts, not its text: a task's error crosses to a Dask / Ray worker's caller.
+        return (type(self), (self.path, self.reason, self.line))
+
 
 class ConfigError(ValueError):
     """A configuration with an unknown key or a value of the wrong type."""

@@ -17,13 +17,13 @@ count, i.e. they are the curves of all frames pooled.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from autolabel.atomic_file import atomic_path
 from autolabel.data.types import CATEGORIES, Track
 from autolabel.iou import center_distance, iou_3d
 
@@ -296,11 +296,6 @@ def plot_curves(report: OPEReport, path: str | Path) -> Path:
         axes.set(title=title, xlabel=xlabel, ylabel="fraction of frames", ylim=(0, 1.02))
         axes.grid(alpha=0.3)
         axes.legend(loc="best", fontsize="small")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_path(path) as temporary:
         figure.savefig(temporary, format="png", dpi=100)
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
     return path

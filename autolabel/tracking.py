@@ -74,6 +74,14 @@ class TrackRequest:
     last_frame: int
 
 
+def request_from_first_box(sequence: Sequence, init: Track, to_end: bool) -> TrackRequest:
+    """Follow ``init``'s object from its first box over its labelled span, or to the sequence's last
+    frame when ``to_end`` or when ``init`` holds one box (a "first boxes" file has no span: followed
+    over it, the object would be labelled nowhere). ``init`` must hold at least one box."""
+    last = len(sequence) - 1 if to_end or len(init) == 1 else int(init.frames[-1])
+    return TrackRequest(sequence, init.track_id, init.category, int(init.frames[0]), init.boxes[0], last)
+
+
 @dataclass
 class ProposalBatch:
     """K (reference sweep, reference box, current sweep) triples, tracks of several sequences mixed.

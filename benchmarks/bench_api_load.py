@@ -27,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -126,6 +127,7 @@ class LoadResult:
     latencies_s: list[float] = field(default_factory=list)
     errors: int = 0
     elapsed_s: float = 0.0
+    statuses: Counter = field(default_factory=Counter)  # every answer's status (errors: the non-200 ones)
 
     @property
     def rate(self) -> float:
@@ -195,6 +197,7 @@ async def page_through(port: int, key: str, page: int, deadline: float, budget: 
             start = time.perf_counter()
             status, body = await connection.get(path + (f"&cursor={cursor}" if cursor else ""))
             result.latencies_s.append(time.perf_counter() - start)
+            result.statuses[status] += 1
             if status != 200:
                 result.errors += 1
                 cursor = None

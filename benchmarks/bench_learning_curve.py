@@ -42,8 +42,9 @@ from autolabel.tracking import TrackingConfig
 from autolabel.train.config import TrainConfig, train_preset
 from autolabel.train.dataset import PairCollator, PairDataset, collate_pairs
 from autolabel.train.engine import evaluate_tracker, train_one_epoch
+from autolabel.train.objective import SupervisedObjective
 from autolabel.train.pairs import PairConfig, build_pair_specs
-from autolabel.train.trainer import autocast_dtype
+from autolabel.train.precision import autocast_dtype
 
 TRAIN_SEED, TEST_SEED = 101, 202
 
@@ -236,7 +237,7 @@ def main() -> None:
             # At most 40 steps per call, so that --minutes is checked every ~20 s.
             steps = min(40, max(1, math.ceil((min(budget, next_decay) - seen) / config.batch_size)))
             tick = time.perf_counter()
-            stats = train_one_epoch(model, criterion, batches, optimizer, device, scaler, 0, False,
+            stats = train_one_epoch(model, SupervisedObjective(criterion), batches, optimizer, device, scaler, 0, False,
                                     amp_dtype=amp_dtype, max_steps=steps)  # fmt: skip
             train_seconds += time.perf_counter() - tick
             for name, value in stats.losses.items():

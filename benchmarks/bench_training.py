@@ -56,7 +56,7 @@ def _data_only_rate(sequence: LabelledSequence, config: TrainConfig, points: int
 def _step_seconds(sequence: LabelledSequence, threads: int, bf16: bool, steps: int = 7) -> float:
     """Median wall time (s) of a cpu-preset training step at batch 32, fp32 or bf16 autocast."""
     from autolabel.model.build import build_criterion, build_model
-    from autolabel.train.engine import float32_output
+    from autolabel.train.objective import float32_output
 
     torch.set_num_threads(threads)
     model_config, config = model_preset("cpu"), train_preset("cpu")

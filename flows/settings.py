@@ -2,7 +2,8 @@
 
     AUTOLABEL_STORE_ROOT=/data/store        the Parquet store (the API reads the same variable)
     AUTOLABEL_TASK_RUNNER=threads|dask|ray  how per-sequence tasks fan out
-    AUTOLABEL_CLUSTER_ADDRESS=tcp://...     the Dask scheduler or Ray cluster to use (none: a local one)
+    AUTOLABEL_DASK_ADDRESS=tcp://host:8786  the Dask scheduler to use (none: a local cluster); with Ray,
+                                            AUTOLABEL_CLUSTER_ADDRESS names the Ray cluster (either name works)
     AUTOLABEL_MAX_WORKERS=2                 threads of the thread pool
     AUTOLABEL_DEVICE=cpu                    torch device of tracking (training follows its preset)
     AUTOLABEL_TORCH_THREADS=1               torch CPU threads per tracking task (the pool runs several)
@@ -19,7 +20,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from prefect.task_runners import TaskRunner, ThreadPoolTaskRunner
-from pydantic import Field
+from pydantic import AliasChoices, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from autolabel.errors import ConfigError
@@ -31,12 +32,14 @@ TaskRunnerKind = Literal["threads", "dask", "ray"]
 class FlowSettings(BaseSettings):
     """Where the flows keep data and how they fan out; unknown keyword arguments are errors."""
 
-    model_config = SettingsConfigDict(env_prefix="AUTOLABEL_", extra="forbid")
+    model_config = SettingsConfigDict(env_prefix="AUTOLABEL_", extra="forbid", populate_by_name=True)
 
     store_root: Path = Field(DEFAULT_STORE_ROOT, description="Root folder of the Parquet store.")
     task_runner: TaskRunnerKind = Field("threads", description="threads (default), dask or ray.")
     cluster_address: str | None = Field(
-        None, description="Dask scheduler / Ray cluster address; None starts a local cluster."
+        None,
+        description="Dask scheduler / Ray cluster address; None starts a local cluster.",
+        validation_alias=AliasChoices("AUTOLABEL_DASK_ADDRESS", "AUTOLABEL_CLUSTER_ADDRESS"),
     )
     max_workers: int = Field(2, ge=1, description="Threads of the default thread-pool task runner.")
     device: str = Field("cpu", description="Torch device for tracking (pseudo-labelling, auto-labelling).")

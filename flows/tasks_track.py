@@ -1,7 +1,8 @@
 """Auto-labelling and evaluation compute tasks: each object of a sequence is followed from its init boxes.
 
 Without keyframes each object is followed from its first box over its labelled span (to the
-sequence's last frame with ``to_end``) by one of three labellers (``Labeller``):
+sequence's last frame with ``to_end``, and always for an init track of one box) by one of three
+labellers (``Labeller``):
 
 - "offline" (the default): autolabel.refine.offline_labeller, a forward pass that registers each
   object's accumulated template from motion priors (constant velocity and the tracker's
@@ -36,7 +37,7 @@ from autolabel.network_tracker import NetworkTracker
 from autolabel.refine.keyframes import keyframe_track
 from autolabel.refine.offline_labeller import label_offline
 from autolabel.refine.registration_fill import fill_by_registration
-from autolabel.tracking import Tracker, TrackingConfig, TrackRequest, track
+from autolabel.tracking import Tracker, TrackingConfig, TrackRequest, request_from_first_box, track
 from autolabel.train.checkpoint import load_checkpoint
 from flows.tasks_store import read_init_tracks
 from storage.frames import read_sequence
@@ -108,13 +109,8 @@ def label_sequence(
     keyframes filled by registration).
     """
     init = [t for t in init if len(t)]
-    if keyframes is None:
-        last = len(sequence) - 1
-        requests = [
-            TrackRequest(sequence, t.track_id, t.category, int(t.frames[0]), t.boxes[0],
-                         last if to_end else int(t.frames[-1]))
-            for t in init
-        ]  # fmt: skip
+    if keyframes is None:  # a one-box init track is followed to the end (request_from_first_box)
+        requests = [request_from_first_box(sequence, t, to_end) for t in init]
         return follow(requests, tracker, config, labeller)
     keyed = [replace(keyframe_track(t, keyframes), run_id=None, model_id=None) for t in init]
     filled = [fill_by_registration(sequence, keys) for keys in keyed]

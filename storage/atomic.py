@@ -1,12 +1,13 @@
 """Atomic writes: a reader sees a file or a write unit whole, or not at all.
 
-Single files (seeds, small metadata) are written to a temporary file in the same folder,
-fsynced and moved into place with os.replace. A write unit (a folder of files) is built in a
-private staging folder under the store's ``_staging/`` and committed by one rename of that
-folder to its final name, after every file in it and the folder itself were fsynced, so a
-crash or a kill at any point leaves either the whole unit or nothing visible. Staging folders
-are named ``<pid>-<random>``; ones whose process is gone are left-overs of a killed writer and
-are removed by the next writer (remove_stale_staging).
+Single files (seeds, small metadata) are written by autolabel.atomic_file (a temporary file in
+the same folder, fsynced, moved into place with os.replace, the folder fsynced). A write unit
+(a folder of files) is built in a private staging folder under the store's ``_staging/`` and
+committed by one rename of that folder to its final name, after every file in it and the folder
+itself were fsynced, so a crash or a kill at any point leaves either the whole unit or nothing visible. Each staging
+folder is owned by a writer lease (storage.lease: host id, PID, heartbeat); folders whose lease
+expired are left-overs of a killed writer and are removed by the next writer, in whichever
+container it runs (remove_stale_staging).
 """
 
 from __future__ import annotations
@@ -22,18 +23,12 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from autolabel.atomic_file import atomic_path, fsync_path, write_atomic
+from storage.lease import LEASE_SUFFIX, Lease, is_expired, lease_path
+
 
 class UnitExists(FileExistsError):
     """A write unit that is already committed (units are never overwritten in place)."""
-
-
-def fsync_path(path: Path) -> None:
-    """fsync a file or a folder (a folder's fsync makes the names in it durable)."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def sync_tree(folder: Path) -> None:
@@ -44,22 +39,9 @@ def sync_tree(folder: Path) -> None:
     fsync_path(folder)
 
 
-def _temporary_sibling(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:12]}")
-
-
 def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and os.replace."""
-    temporary = _temporary_sibling(path)
-    try:
-        with open(temporary, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-    fsync_path(path.parent)
+    """Replace ``path`` by ``data`` atomically (autolabel.atomic_file's policy)."""
+    write_atomic(path, data)
 
 
 def write_parquet(path: Path, table: pa.Table) -> None:
@@ -70,35 +52,34 @@ def write_parquet(path: Path, table: pa.Table) -> None:
 
 
 def write_parquet_atomic(path: Path, table: pa.Table) -> None:
-    """Write ``table`` to ``path`` as Parquet through a temporary file and os.replace."""
-    temporary = _temporary_sibling(path)
-    try:
+    """Replace ``path`` by ``table`` as Parquet, atomically (autolabel.atomic_file's policy)."""
+    with atomic_path(path) as temporary:
         write_parquet(temporary, table)
-        fsync_path(temporary)
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-    fsync_path(path.parent)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+_REPLACED_SUFFIX = "-replaced"
 
 
-def remove_stale_staging(staging_root: Path) -> list[Path]:
-    """Delete staging folders whose writer process no longer runs; returns what was removed."""
+def remove_stale_staging(staging_root: Path, now: float | None = None) -> list[Path]:
+    """Delete the staging folders whose lease expired (storage.lease), and expired lone leases.
+
+    Returns the folders removed. A ``<name>-replaced`` folder (the old unit of a re-ingest with
+    replace, being deleted) belongs to ``<name>``'s lease.
+    """
     removed = []
-    for folder in sorted(staging_root.glob("*")):
-        pid_text = folder.name.split("-", 1)[0]
-        if folder.is_dir() and pid_text.isdigit() and not _pid_alive(int(pid_text)):
-            shutil.rmtree(folder, ignore_errors=True)
-            removed.append(folder)
+    for entry in sorted(staging_root.glob("*")):
+        if entry.name.endswith(LEASE_SUFFIX):
+            folder = entry.with_name(entry.name[: -len(LEASE_SUFFIX)])
+            if not folder.exists() and is_expired(folder, now):
+                entry.unlink(missing_ok=True)
+            continue
+        if not entry.is_dir():
+            continue
+        owner = entry.with_name(entry.name.removesuffix(_REPLACED_SUFFIX))
+        if is_expired(owner, now):
+            shutil.rmtree(entry, ignore_errors=True)
+            lease_path(owner).unlink(missing_ok=True)
+            removed.append(entry)
     return removed
 
 
@@ -127,12 +108,14 @@ def staged_folder(staging_root: Path) -> Iterator[Path]:
     """A fresh private folder under ``staging_root``, deleted on exit unless committed away."""
     staging_root.mkdir(parents=True, exist_ok=True)
     folder = staging_root / f"{os.getpid()}-{uuid.uuid4().hex}"
-    folder.mkdir()
-    try:
-        yield folder
-    finally:
-        # After a successful commit_unit the folder has been renamed away and this is a no-op.
-        shutil.rmtree(folder, ignore_errors=True)
+    # The lease exists before the folder and goes after it, so no live folder is ever unleased.
+    with Lease(folder):
+        folder.mkdir()
+        try:
+            yield folder
+        finally:
+            # After a successful commit_unit the folder has been renamed away and this is a no-op.
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def exchange_units(staged: Path, final: Path) -> None:
@@ -142,7 +125,7 @@ def exchange_units(staged: Path, final: Path) -> None:
     between the two renames (microseconds) readers see the sequence absent, never half of it.
     """
     sync_tree(staged)
-    old = staged.with_name(staged.name + "-replaced")
+    old = staged.with_name(staged.name + _REPLACED_SUFFIX)
     os.rename(final, old)
     try:
         os.rename(staged, final)

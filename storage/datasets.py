@@ -7,7 +7,8 @@ from datetime import datetime
 
 import duckdb
 
-from storage.layout import INGEST_UNIT, MissingFromStore
+from storage.layout import INGEST_UNIT, MissingFromStore, Store
+from storage.sequence_files import sequence_table_sql
 
 
 @dataclass(frozen=True)
@@ -81,10 +82,15 @@ def list_sequences(conn: duckdb.DuckDBPyConnection, dataset: str) -> list[Sequen
     return [_sequence_info(row) for row in rows]
 
 
-def get_sequence(conn: duckdb.DuckDBPyConnection, dataset: str, sequence: str) -> SequenceInfo:
-    """One ingested sequence; MissingFromStore when the store does not hold it."""
+def get_sequence(conn: duckdb.DuckDBPyConnection, store: Store, dataset: str, sequence: str) -> SequenceInfo:
+    """One ingested sequence; MissingFromStore when the store does not hold it (or its unit is damaged).
+
+    Reads only the sequence's own folder (storage.sequence_files), not the store's globs, so its
+    cost does not grow with the number of sequences in the store.
+    """
+    source = sequence_table_sql(store, "sequences", dataset, sequence)
     row = conn.execute(
-        f"SELECT {_SEQUENCE_COLUMNS} FROM sequences WHERE dataset = ? AND sequence = ? AND unit = ?",
+        f"SELECT {_SEQUENCE_COLUMNS} FROM {source} WHERE dataset = ? AND sequence = ? AND unit = ?",
         [dataset, sequence, INGEST_UNIT],
     ).fetchone()
     if row is None:

@@ -21,7 +21,16 @@ import pyarrow.parquet as pq
 
 from autolabel.data.types import Frame, Sequence
 from storage.atomic import write_parquet
-from storage.layout import FRAME_SCHEMA, INGEST_UNIT, POINT_DTYPE, POINTS_FILE, MissingFromStore, Store
+from storage.layout import (
+    FRAME_SCHEMA,
+    INGEST_UNIT,
+    POINT_DTYPE,
+    POINTS_FILE,
+    MissingFromStore,
+    Store,
+    UnitDamaged,
+    unit_keys,
+)
 
 
 @dataclass
@@ -184,7 +193,8 @@ def _read_into(path: Path, offset: int, points: np.ndarray) -> None:
         while done < len(target):
             got = stream.readinto(target[done:])
             if not got:
-                raise OSError(f"{path}: ends inside a frame at byte {offset + done}; the store is damaged")
+                problem = f"ends inside a frame at byte {offset + done} (truncated)"
+                raise UnitDamaged(*unit_keys(path.parent), path.name, problem)
             done += got
 
 

@@ -5,7 +5,10 @@ sequence row; see storage.layout). All sources are parsed first (labels, calib, 
 then every unit is staged, and only when all are complete are they committed, one rename each:
 bad input anywhere means nothing is added. A sequence already in the store from the same source
 content (its fingerprint) is left as it is, so re-running an ingest adds no rows; one from other
-content is an error unless ``replace`` is set.
+content, or a damaged one, is an error unless ``replace`` is set (which swaps, and so repairs, it).
+Two ingests racing for the same sequences: the loser of a rename finds the winner's unit; from the
+same content it counts as unchanged and the loser completes the others (exit 0), from other
+content each sequence stays whole from one writer and the loser names the ones it lost.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from autolabel.data.mcap_reader import read_mcap_frames
 from autolabel.data.types import Frame, FrameSource, Track
 from autolabel.errors import InputError
 from storage.atomic import (
+    UnitExists,
     commit_unit,
     exchange_units,
     remove_stale_staging,
@@ -39,6 +43,7 @@ from storage.frames import FramesWriter
 from storage.ingest_summary import IngestSummary, SequenceSummary
 from storage.layout import INGEST_UNIT, SEQUENCE_SCHEMA, Store, check_name
 from storage.tracks import write_track_files
+from storage.unit_health import unit_problem
 
 KITTI_CHANNELS = ("x", "y", "z", "reflectance")
 _FINGERPRINT_EDGE_BYTES = 1 << 20
@@ -147,11 +152,9 @@ def ingest_sources(
         final = store.unit_dir(dataset, source.name, INGEST_UNIT)
         if not final.exists():
             to_write.append((source, final, False))
-            continue
-        committed = pq.read_table(final / "sequence.parquet", columns=["fingerprint"]).column(0)[0].as_py()
-        if replace:
+        elif replace:  # also what repairs a damaged unit: its files are never read
             to_write.append((source, final, True))
-        elif committed == source.fingerprint:
+        elif _committed_fingerprint(store, dataset, source) == source.fingerprint:
             summaries[source.name] = committed_summary(final, source.name)
         else:
             raise InputError(
@@ -174,15 +177,42 @@ def ingest_sources(
         # sequences become visible) are quick and a kill between them leaves whole units only.
         for folder, _, _, _ in staged:
             sync_tree(folder)
-        for folder, final, replacing, summary in staged:
+        lost: list[str] = []
+        for (folder, final, replacing, summary), (source, _, _) in zip(staged, to_write, strict=True):
             if replacing and final.exists():
                 exchange_units(folder, final)
                 summary = dataclasses.replace(summary, status="replaced")
             else:
-                commit_unit(folder, final)
+                try:
+                    commit_unit(folder, final)
+                except UnitExists:
+                    # Another writer committed this sequence since it was checked above.
+                    if _committed_fingerprint(store, dataset, source) != source.fingerprint:
+                        lost.append(source.name)
+                        continue
+                    summary = committed_summary(final, source.name)
             summaries[summary.sequence] = summary
+    if lost:
+        raise InputError(
+            src,
+            f"another writer ingested {dataset}/{', '.join(lost)} from other data while this ingest ran "
+            f"(the other sequences were ingested); ingest again with replace (--replace) to swap them",
+        )
     ordered = tuple(summaries[source.name] for source in sources)
     return IngestSummary(dataset, source_format, src, store.root, ordered)
+
+
+def _committed_fingerprint(store: Store, dataset: str, source: SourceSequence) -> str:
+    """The fingerprint of the committed ingest unit of ``source``; InputError when it is damaged."""
+    problem = unit_problem(store, dataset, source.name, INGEST_UNIT)
+    if problem is not None:
+        raise InputError(
+            source.source_path,
+            f"sequence {dataset}/{source.name} is damaged in the store ({problem.file}: {problem.problem}); "
+            "ingest again with replace (--replace) to repair it, or run autolabel store check --quarantine",
+        )
+    final = store.unit_dir(dataset, source.name, INGEST_UNIT)
+    return pq.read_table(final / "sequence.parquet", columns=["fingerprint"]).column(0)[0].as_py()
 
 
 def checked_dataset(dataset: str) -> str:

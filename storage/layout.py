@@ -10,6 +10,8 @@ The store is a folder of immutable files, no database server and no database fil
           tracks.parquet     1 row per track   (when the unit has tracks)
           boxes.parquet      1 row per box
       _staging/              units being written; never read
+      _claims/               track numbers taken by new tracks (storage.new_tracks); never read as data
+      _quarantine/           damaged units moved aside by ``autolabel store check --quarantine``
 
 A *write unit* is everything one writer adds for one sequence: ``unit=ingest`` holds the frames
 and the ground truth of one ingest, ``unit=run-<run_id>`` the tracks of one run. A unit is built
@@ -37,6 +39,7 @@ from storage.atomic import write_parquet_atomic
 DEFAULT_STORE_ROOT = Path("data/store")
 SEQUENCES_DIR = "sequences"
 STAGING_DIR = "_staging"
+QUARANTINE_DIR = "_quarantine"
 SEED_NAME = "_schema"
 """Dataset, sequence and unit name of the zero-row seed files (not a valid user name)."""
 INGEST_UNIT = "ingest"
@@ -49,6 +52,18 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
 class MissingFromStore(LookupError):
     """A dataset, sequence or frame that the store does not hold."""
+
+
+class UnitDamaged(OSError):
+    """A committed write unit whose files cannot be read whole (truncated, overwritten, missing).
+
+    The message names the unit as ``dataset:sequence:unit`` and the file, never a server path,
+    so it can be shown to an API client (storage.unit_health finds these).
+    """
+
+    def __init__(self, dataset: str, sequence: str, unit: str, file: str, problem: str) -> None:
+        super().__init__(f"unit {dataset}:{sequence}:{unit} is damaged: {file}: {problem}")
+        self.dataset, self.sequence, self.unit, self.file, self.problem = dataset, sequence, unit, file, problem
 
 
 SEQUENCE_SCHEMA = pa.schema(
@@ -145,6 +160,10 @@ class Store:
     def staging_dir(self) -> Path:
         return self.root / STAGING_DIR
 
+    @property
+    def quarantine_dir(self) -> Path:
+        return self.root / QUARANTINE_DIR
+
     def sequence_dir(self, dataset: str, sequence: str) -> Path:
         """Folder of all write units of one sequence."""
         return self.sequences_dir / f"dataset={dataset}" / f"sequence={sequence}"
@@ -171,6 +190,12 @@ def open_store(root: str | Path = DEFAULT_STORE_ROOT) -> Store:
             seed.parent.mkdir(parents=True, exist_ok=True)
             write_parquet_atomic(seed, schema.empty_table())
     return store
+
+
+def unit_keys(folder: Path) -> tuple[str, str, str]:
+    """(dataset, sequence, unit) of a committed unit folder ``.../dataset=D/sequence=S/unit=U``."""
+    parts = (folder.parent.parent.name, folder.parent.name, folder.name)
+    return tuple(part.split("=", 1)[-1] for part in parts)  # type: ignore[return-value]
 
 
 def check_name(kind: str, name: str) -> str:

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import duckdb
 
-from storage.layout import SEED_NAME
+from storage.layout import SEED_NAME, Store
+from storage.sequence_files import sequence_table_sql
 
 
 @dataclass(frozen=True)
@@ -33,10 +34,10 @@ class QueuedFrame:
 _QUERY = """
 SELECT b.dataset, b.sequence, b.frame, min(b.score), avg(b.score), count(*),
        arg_min(b.unit, b.score), arg_min(b.track_id, b.score)
-FROM boxes AS b
+FROM {boxes} AS b
 WHERE b.score IS NOT NULL AND b.dataset <> ? {where}
   AND NOT EXISTS (
-      SELECT 1 FROM tracks AS r
+      SELECT 1 FROM {tracks} AS r
       WHERE r.source = 'human_reviewed' AND r.dataset = b.dataset AND r.sequence = b.sequence
         AND r.track_id = b.track_id AND r.run_id IS NOT DISTINCT FROM b.run_id)
 GROUP BY b.dataset, b.sequence, b.frame
@@ -44,17 +45,33 @@ ORDER BY min(b.score), b.dataset, b.sequence, b.frame
 LIMIT ?
 """
 
+_CATEGORY = """
+  AND EXISTS (
+      SELECT 1 FROM {tracks} AS c
+      WHERE c.dataset = b.dataset AND c.sequence = b.sequence AND c.unit = b.unit
+        AND c.track_id = b.track_id AND c.category = ?)"""
+
 
 def review_queue(
     conn: duckdb.DuckDBPyConnection,
     limit: int,
     dataset: str | None = None,
     sequence: str | None = None,
+    category: str | None = None,
+    run_id: str | None = None,
+    *,
+    store: Store | None = None,
 ) -> list[QueuedFrame]:
     """Up to ``limit`` frames, lowest confidence first (ties by dataset, sequence, frame).
 
-    dataset/sequence: only that dataset or sequence (both None: the whole store).
+    dataset/sequence: only that dataset or sequence (both None: the whole store); category /
+    run_id: only boxes of tracks of that category / run (a frame's confidence is then theirs).
+    store: given with both dataset and sequence, only that sequence's own folder is read
+    (storage.sequence_files), so the cost does not grow with the store; else the store's views.
     """
+    tables = {"boxes": "boxes", "tracks": "tracks"}
+    if store is not None and dataset is not None and sequence is not None:
+        tables = {name: sequence_table_sql(store, name, dataset, sequence) for name in tables}
     where, params = "", [SEED_NAME]
     if dataset is not None:
         where += " AND b.dataset = ?"
@@ -62,7 +79,13 @@ def review_queue(
     if sequence is not None:
         where += " AND b.sequence = ?"
         params.append(sequence)
-    rows = conn.execute(_QUERY.format(where=where), [*params, limit]).fetchall()
+    if run_id is not None:
+        where += " AND b.run_id = ?"
+        params.append(run_id)
+    if category is not None:
+        where += _CATEGORY.format(**tables)
+        params.append(category)
+    rows = conn.execute(_QUERY.format(where=where, **tables), [*params, limit]).fetchall()
     return [
         QueuedFrame(d, s, int(f), float(lo), float(mean), int(n), unit, int(track))
         for d, s, f, lo, mean, n, unit, track in rows

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -30,7 +29,8 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from storage.atomic import fsync_path, write_parquet, write_parquet_atomic
+from autolabel.atomic_file import create_once
+from storage.atomic import write_parquet, write_parquet_atomic
 from storage.layout import SEED_NAME, Store, check_name
 
 RUNS_DIR = "runs"
@@ -164,21 +164,11 @@ class RunRecord:
 def write_parquet_once(path: Path, table: pa.Table) -> bool:
     """Write ``table`` at ``path`` unless a file is there; False (writing nothing) when one is.
 
-    Temporary file, fsync, then a hard link to the final name: the link fails when the name
-    exists, so two writers never both write it and a reader sees the file whole or not at all.
+    autolabel.atomic_file.create_once: a temporary file, fsynced, then hard-linked to the final
+    name; the link fails when the name exists, so two writers never both write it and a reader
+    sees the file whole or not at all.
     """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:12]}")
-    try:
-        write_parquet(temporary, table)
-        fsync_path(temporary)
-        os.link(temporary, path)
-    except FileExistsError:
-        return False
-    finally:
-        temporary.unlink(missing_ok=True)
-    fsync_path(path.parent)
-    return True
+    return create_once(path, lambda temporary: write_parquet(temporary, table))
 
 
 def parameters_json(parameters: Mapping[str, Any]) -> str:

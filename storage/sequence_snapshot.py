@@ -25,6 +25,7 @@ from storage.corrections import Review, read_review
 from storage.frames import FrameIndex, load_frame_index
 from storage.layout import TABLE_FILES, MissingFromStore, Store
 from storage.tracks import _tracks_from_arrow
+from storage.unit_health import raise_if_damaged
 
 UnitKey = tuple[str, int]
 """(unit name, inode) of one committed unit folder."""
@@ -134,6 +135,8 @@ def _read_units(
     key: tuple[UnitKey, ...],
     known: dict[UnitKey, tuple[StoredTrack, ...]],
 ) -> SequenceSnapshot:
+    # A damaged unit answers UnitDamaged (naming it) instead of whatever its reader would raise.
+    raise_if_damaged(store, dataset, sequence, [name for name, _ in key])
     frames = load_frame_index(store, dataset, sequence)
     by_unit = {
         unit_key: known[unit_key] if unit_key in known else tuple(_unit_tracks(store, dataset, sequence, unit_key[0]))

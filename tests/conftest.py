@@ -11,12 +11,45 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# No per-example deadlines: timing belongs in benchmarks/, and a busy 2-core machine makes any
+# deadline flaky. Example counts stay as each test sets them.
+settings.register_profile("autolabel", deadline=None)
+settings.load_profile("autolabel")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
 KITTI_MINI = SHARED_DATA / "kitti-tracking-mini" / "training"
 MCAP_DIR = SHARED_DATA / "mcap"
 AV2_LOG = SHARED_DATA / "av2-sensor-sample" / "val" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--require-shared-data", action="store_true",
+        help="fail instead of skipping when the real data of ../shared/data is missing (.ci/run sets it)",
+    )  # fmt: skip
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if not session.config.getoption("--require-shared-data"):
+        return
+    missing = [str(path) for path in (KITTI_MINI / "velodyne" / "0000", MCAP_DIR, AV2_LOG) if not path.exists()]
+    if missing:
+        raise pytest.UsageError(f"--require-shared-data: real data missing: {', '.join(missing)}")
+
+
+@pytest.fixture(scope="session")
+def kitti_layout_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A KITTI tracking root (velodyne/, label_02/, calib/) written by the product's own simulator
+    and KITTI writer: sequences 0000 and 0001 of 6 sweeps each, seed 0. For the tests that need
+    KITTI's layout and file formats, not the real sensor, so they run without ../shared."""
+    from autolabel.sim.simulate import simulate_dataset
+
+    root = tmp_path_factory.mktemp("kitti-layout") / "training"
+    simulate_dataset(root, 2, 6, seed=0)
+    return root
 
 
 @pytest.fixture(scope="session")

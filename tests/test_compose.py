@@ -110,3 +110,63 @@ def test_dockerfile_installs_the_project_and_serves_the_api() -> None:
     for package in ("autolabel", "storage", "flows", "api"):
         assert f"COPY {package} ./{package}" in dockerfile
     assert "USER autolabel" in dockerfile
+
+
+def _image_files(dockerfile: str) -> tuple[Path, set[str]]:
+    """(WORKDIR, the repository paths the Dockerfile copies into the image, as given)."""
+    workdir = Path(re.search(r"^WORKDIR (\S+)", dockerfile, re.MULTILINE).group(1))
+    copied: set[str] = set()
+    for line in re.findall(r"^COPY (.+)$", dockerfile, re.MULTILINE):
+        *sources, _target = line.split()
+        copied.update(source for source in sources if not source.startswith("--"))
+    return workdir, copied
+
+
+def _in_image(path: str, copied: set[str]) -> bool:
+    """Whether repository file ``path`` is copied, itself or as part of a copied folder."""
+    return any(path == source or path.startswith(source.rstrip("/") + "/") for source in copied)
+
+
+def _requirement_names(pyproject: dict) -> set[str]:
+    return {re.split(r"[<>=!~\[ ;]", req, maxsplit=1)[0].lower() for req in pyproject["project"]["dependencies"]}
+
+
+def test_every_service_command_exists_in_the_image(compose: dict) -> None:
+    """Each command is a console script the image's `pip install .` puts on PATH: the project's own
+    (pyproject's [project.scripts]) or a declared dependency's (prefect), or the Dockerfile's python."""
+    dockerfile = (REPO / "Dockerfile").read_text()
+    pyproject = tomllib.loads((REPO / "pyproject.toml").read_text())
+    installed = dict.fromkeys(pyproject["project"]["scripts"], "autolabel")
+    dependencies = _requirement_names(pyproject)
+    for ep in metadata.entry_points(group="console_scripts"):
+        package = ep.dist.name.lower() if ep.dist is not None else ""
+        if package in dependencies:
+            installed.setdefault(ep.name, package)
+    assert re.search(r"pip install \. ", dockerfile) and "pip install --no-deps ." in dockerfile
+    cmd = re.search(r'^CMD \[(.+)\]$', dockerfile, re.MULTILINE).group(1)
+    commands = [[part.strip().strip('"') for part in cmd.split(",")]]
+    for name, service in compose["services"].items():
+        if service.get("image", "").startswith("postgres"):
+            continue  # the official Postgres image, not ours
+        assert service["image"] == "autolabel:latest" and service["build"]["context"] == ".", name
+        commands.append(service["command"])
+        commands.append(service["healthcheck"]["test"][1:])  # ["CMD", program, ...]
+    for command in commands:
+        program = command[0]
+        assert program in installed or program == "python", f"{program!r} is not installed in the image"
+
+
+def test_prefect_yaml_and_its_entry_points_are_in_the_image() -> None:
+    dockerfile = (REPO / "Dockerfile").read_text()
+    workdir, copied = _image_files(dockerfile)
+    assert _in_image("prefect.yaml", copied), "the Dockerfile must COPY prefect.yaml (prefect deploy reads it)"
+    deploy = yaml.safe_load((REPO / "prefect.yaml").read_text())
+    (step,) = [s["prefect.deployments.steps.set_working_directory"] for s in deploy["pull"]]
+    assert Path(step["directory"]) == workdir  # the worker runs the flows where the files are
+    import importlib
+
+    for deployment in deploy["deployments"]:
+        file, function = deployment["entrypoint"].split(":")
+        assert (REPO / file).is_file() and _in_image(file, copied), deployment["entrypoint"]
+        module = importlib.import_module(file.removesuffix(".py").replace("/", "."))
+        assert callable(getattr(module, function)), deployment["entrypoint"]

@@ -2,14 +2,15 @@
 
 The file is written by autolabel.data.foxglove_export (temp file, then rename) from the store's
 frames, read one at a time, and then streamed from disk in CHUNK_BYTES pieces; a download's
-file lives in a private temporary folder that is removed once the response is sent.
+file lives in a private temporary folder that is removed once the response is sent or abandoned
+(the route holds its export slot until then, which bounds the temp files).
 """
 
 from __future__ import annotations
 
 import shutil
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 from autolabel.data.foxglove_export import FoxgloveExport, write_foxglove_mcap
@@ -28,8 +29,13 @@ def write_mcap(path: Path, snapshot: SequenceSnapshot, tracks: Sequence[Track]) 
     return write_foxglove_mcap(path, sequence, tracks)
 
 
-def mcap_download(snapshot: SequenceSnapshot, tracks: Sequence[Track]) -> tuple[Path, Iterator[bytes]]:
-    """(file, its bytes in chunks): the MCAP written to a temporary folder removed after reading."""
+def mcap_download(
+    snapshot: SequenceSnapshot, tracks: Sequence[Track], on_close: Callable[[], None] | None = None
+) -> tuple[Path, Iterator[bytes]]:
+    """(file, its bytes in chunks): the MCAP written to a temporary folder removed after reading.
+
+    on_close: called once the chunks are read to the end or closed, after the folder is removed.
+    """
     folder = Path(tempfile.mkdtemp(prefix="autolabel-export-"))
     try:
         path = folder / f"{snapshot.dataset}-{snapshot.sequence}.mcap"
@@ -45,5 +51,7 @@ def mcap_download(snapshot: SequenceSnapshot, tracks: Sequence[Track]) -> tuple[
                     yield chunk
         finally:
             shutil.rmtree(folder, ignore_errors=True)
+            if on_close is not None:
+                on_close()
 
     return path, chunks()

@@ -4,12 +4,15 @@
 format: ``kitti`` (label_02 text), ``openlabel`` (ASAM OpenLABEL 1.0 JSON) or ``mcap`` (Foxglove).
 The tracks are those the track filters select; KITTI and MCAP name tracks by number, so their
 selection must not mix write units whose numbers repeat (409 says which units to pick from).
+Every export, downloaded or written, spends one of the key's export budget (429 past it,
+api.limits); an MCAP download holds its export slot until its temp file is streamed and gone.
 """
 
 from __future__ import annotations
 
 import shutil
-from collections.abc import Iterator, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Annotated
 
@@ -58,15 +61,51 @@ def _selected(index: TrackIndex, wanted: TrackFilter, fmt: ExportFormat) -> list
     return [(index.api_id(stored), stored.track) for stored in chosen]
 
 
+def _take_export_slot(state: AppState) -> Callable[[], None]:
+    """Take one of the few MCAP export slots (each reads every sweep and, downloaded, holds a temp
+    file); 429 when all are taken. -> the slot's release, safe to call more than once."""
+    if not state.exports.acquire(blocking=False):
+        raise TooManyRequests("as many MCAP exports as allowed are being written or downloaded; try again shortly", 10)
+    lock = threading.Lock()
+    held = True
+
+    def release() -> None:
+        nonlocal held
+        with lock:
+            if held:
+                held = False
+                state.exports.release()
+
+    return release
+
+
 @contextmanager
 def _export_slot(state: AppState) -> Iterator[None]:
-    """Hold one of the few MCAP export slots; 429 when all are taken (each reads every sweep)."""
-    if not state.exports.acquire(blocking=False):
-        raise TooManyRequests("as many MCAP exports as allowed are being written; try again shortly", 10)
+    """Hold an MCAP export slot while the body runs (see _take_export_slot)."""
+    release = _take_export_slot(state)
     try:
         yield
     finally:
-        state.exports.release()
+        release()
+
+
+def _mcap_response(
+    state: AppState, index: TrackIndex, tracks: list[Track], headers: dict[str, str]
+) -> StreamingResponse:
+    """The MCAP download; its slot is held until the temp file is streamed and removed, so slow or
+    unread downloads cannot pile up temp files (at most ``max_running_exports`` exist)."""
+    release = _take_export_slot(state)
+    try:
+        path, chunks = mcap_download(index.snapshot, tracks, on_close=release)
+    except BaseException:
+        release()
+        raise
+
+    def finish() -> None:  # runs after the response, sent or abandoned (a disconnected client)
+        shutil.rmtree(path.parent, ignore_errors=True)
+        release()
+
+    return StreamingResponse(chunks, media_type=MCAP_MEDIA_TYPE, headers=headers, background=BackgroundTask(finish))
 
 
 def _chunks(
@@ -77,7 +116,7 @@ def _chunks(
     if fmt == "kitti":
         only_tracks = [track for _, track in tracks]
         check_kitti_tracks(only_tracks)
-        info = get_sequence(state.cursor(), snapshot.dataset, snapshot.sequence)
+        info = get_sequence(state.cursor(), state.store, snapshot.dataset, snapshot.sequence)
         calib, how = sequence_calib(info)
         return kitti_chunks(only_tracks, calib, len(snapshot.frames)), {"X-Autolabel-Calib": how}
     return openlabel_chunks(index.sequence_id, tracks, snapshot.frames), {}
@@ -92,7 +131,7 @@ def _chunks(
     },
 )
 def get_export(
-    _: ReadKey,
+    key: ReadKey,
     state: StateDep,
     sequence_id: SequenceIdPath,
     index: IndexDep,
@@ -100,14 +139,12 @@ def get_export(
     format: Annotated[ExportFormat, Query(description="kitti, openlabel or mcap.")],
 ) -> StreamingResponse:
     """Download the sequence's labels: KITTI label_02 text, OpenLABEL 1.0 JSON, or an MCAP for Foxglove."""
+    state.export_limiter.take(key.key_id)
     tracks = _selected(index, wanted, format)
     name = f"{index.snapshot.dataset}-{index.snapshot.sequence}.{_SUFFIXES[format]}"
     headers = {"Content-Disposition": f'attachment; filename="{name}"'}
     if format == "mcap":
-        with _export_slot(state):
-            path, chunks = mcap_download(index.snapshot, [track for _, track in tracks])
-        cleanup = BackgroundTask(shutil.rmtree, path.parent, ignore_errors=True)
-        return StreamingResponse(chunks, media_type=MCAP_MEDIA_TYPE, headers=headers, background=cleanup)
+        return _mcap_response(state, index, [track for _, track in tracks], headers)
     chunks, extra = _chunks(state, index, tracks, format)
     return StreamingResponse(chunks, media_type=_MEDIA_TYPES[format], headers={**headers, **extra})
 
@@ -119,9 +156,10 @@ def get_export(
     responses=error_responses(400, 401, 403, 404, 409, 413, 429, 503),
 )
 def post_export(
-    _: WriteKey, state: StateDep, sequence_id: SequenceIdPath, index: IndexDep, body: ExportCreate
+    key: WriteKey, state: StateDep, sequence_id: SequenceIdPath, index: IndexDep, body: ExportCreate
 ) -> ExportWritten:
     """Write an export to a file inside the export folder (never outside it, never into the store)."""
+    state.export_limiter.take(key.key_id)
     export_dir = state.settings.exports_folder
     target = resolve_inside(body.target, [export_dir], what="target")
     if target == state.store.root or target.is_relative_to(state.store.root):

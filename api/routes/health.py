@@ -1,4 +1,4 @@
-"""GET /health (liveness, no key) and GET /ready (the store answers; the Prefect API too, or is absent)."""
+"""GET /health (liveness, no key) and GET /ready (the store answers, which units are damaged, the Prefect API)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from fastapi.concurrency import run_in_threadpool
 from api.auth import ReadKey
 from api.deps import AppState, StateDep
 from api.errors import ServiceUnavailable, error_responses
-from api.schemas.service import Health, Ready
+from api.schemas.service import DamagedUnit, Health, Ready
 from storage.datasets import list_datasets
 
 router = APIRouter(tags=["service"])
@@ -21,20 +21,26 @@ async def health() -> Health:
     return Health(status="ok")
 
 
-def _count_sequences(state: AppState) -> int:
+def _store_facts(state: AppState) -> tuple[int, list[DamagedUnit]]:
+    """Ingested (healthy) sequences, and the damaged units the views leave out."""
     try:
-        return sum(d.num_sequences for d in list_datasets(state.cursor()))
+        sequences = sum(d.num_sequences for d in list_datasets(state.cursor()))
     except (duckdb.Error, OSError) as error:
-        raise ServiceUnavailable(f"the store at {state.store.root} cannot be read: {error}") from error
+        # Never the server path: the store root is the operator's business, not the client's.
+        raise ServiceUnavailable(f"the store cannot be read: {type(error).__name__}") from error
+    views = state.cursors.views
+    problems = views.refresh(full=True).problems if views is not None else ()  # readiness: every file now
+    damaged = [DamagedUnit(unit=p.unit.name, file=p.file, problem=p.problem) for p in problems]
+    return sequences, damaged
 
 
 @router.get("/ready", response_model=Ready, responses=error_responses(401, 403, 503))
 async def ready(_: ReadKey, state: StateDep) -> Ready:
     """Readiness: the store can be queried, and whether the Prefect API answers ('absent' if unset)."""
-    sequences = await run_in_threadpool(_count_sequences, state)
+    sequences, damaged = await run_in_threadpool(_store_facts, state)
     if state.runs is None:
         prefect = "absent"
     else:
         prefect = "reachable" if await state.runs.healthy() else "unreachable"
-    status = "degraded" if prefect == "unreachable" else "ready"
-    return Ready(status=status, store="ok", prefect=prefect, sequences=sequences)
+    status = "degraded" if prefect == "unreachable" or damaged else "ready"
+    return Ready(status=status, store="ok", prefect=prefect, sequences=sequences, damaged=damaged)

@@ -2,7 +2,8 @@
 
 POST /runs is guarded against task floods (COCO Annotator CVE-2026-2108): a write key is
 needed, each key has a token bucket (429 past it), paths in the parameters must lie in the data
-roots (400), and no run starts while ``max_queued_runs`` runs started here are unfinished (429).
+roots (400), and no run starts while ``max_queued_runs`` runs started here are unfinished (429;
+counted and started under one lock). Parameters the Prefect server refuses are 422, with its reason.
 Without a Prefect API configured or reachable it answers 503 and the label routes keep working.
 """
 
@@ -43,15 +44,16 @@ async def post_run(key: WriteKey, state: StateDep, body: RunCreate) -> RunAccept
     parameters = check_run_parameters(body.parameters, state.settings.data_roots)
     if state.runs is None:
         raise ServiceUnavailable(NO_PREFECT)
-    unfinished = await state.runs.count_unfinished()
-    limit = state.settings.max_queued_runs
-    if unfinished >= limit:
-        raise TooManyRequests(
-            f"{unfinished} runs are queued or running (the limit is {limit}); try again when some finished",
-            retry_after_s=30,
-        )
     deployment = f"{body.flow}/{state.settings.prefect_deployment}"
-    started = await state.runs.start(deployment, parameters)
+    async with state.run_start:  # the count and the start as one step: see AppState.run_start
+        unfinished = await state.runs.count_unfinished()
+        limit = state.settings.max_queued_runs
+        if unfinished >= limit:
+            raise TooManyRequests(
+                f"{unfinished} runs are queued or running (the limit is {limit}); try again when some finished",
+                retry_after_s=30,
+            )
+        started = await state.runs.start(deployment, parameters)
     return RunAccepted(run_id=started.run_id, flow=body.flow, deployment=deployment, state=started.state)
 
 

@@ -27,7 +27,7 @@ def get_sequence_detail(
     _: ReadKey, state: StateDep, sequence_id: SequenceIdPath, snapshot: SnapshotDep
 ) -> SequenceDetail:
     """A sequence: its frames with timestamps, and how many tracks each write unit holds."""
-    info = get_sequence(state.cursor(), *parse_sequence_id(sequence_id))
+    info = get_sequence(state.cursor(), state.store, *parse_sequence_id(sequence_id))
     tracks = Counter(stored.unit for stored in snapshot.tracks)
     boxes = Counter()
     for stored in snapshot.tracks:

@@ -60,13 +60,14 @@ async def get_track(_: ReadKey, state: StateDep, track_id: TrackIdPath) -> Respo
     "/tracks/{track_id}/corrections",
     response_model=TrackPublic,
     status_code=201,
-    responses=error_responses(400, 401, 403, 404, 413, 503),
+    responses=error_responses(400, 401, 403, 404, 413, 429, 503),
 )
 async def post_correction(key: WriteKey, state: StateDep, track_id: TrackIdPath, body: CorrectionCreate) -> Response:
     """Store a person's corrected boxes for a track, as a human-reviewed track (fed to the next SEMIM round).
 
     The answer is the new track (unit review-...); the corrected track's frames leave the review queue.
     """
+    state.correction_limiter.take(key.key_id)
     index, position = await _locate(state, track_id)
     stored = index.tracks[position]
     if body.category is not None and body.category not in KITTI_TYPES:

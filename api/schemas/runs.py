@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from datetime import datetime
 from typing import Annotated, Any, Literal
@@ -24,6 +25,8 @@ def _check_value(value: Any, where: str, depth: int) -> None:
         raise ValueError(f"{where}: nested deeper than {MAX_DEPTH} levels")
     if isinstance(value, str) and len(value) > MAX_STRING:
         raise ValueError(f"{where}: strings are at most {MAX_STRING} characters")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{where}: NaN and Infinity are not JSON numbers")
     if isinstance(value, dict):
         for key, item in value.items():
             if not _PARAMETER_NAME.match(key):

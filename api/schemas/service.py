@@ -13,6 +13,14 @@ class Health(BaseModel):
     status: Literal["ok"]
 
 
+class DamagedUnit(BaseModel):
+    """One committed write unit that cannot be read whole (left out of every answer)."""
+
+    unit: str = Field(description="DATASET:SEQUENCE:UNIT", examples=["kitti:0003:ingest"])
+    file: str = Field(examples=["frames.parquet"])
+    problem: str = Field(examples=["not a readable Parquet file (truncated or overwritten?)"])
+
+
 class Ready(BaseModel):
     """Whether the store answers, and whether the Prefect API does."""
 
@@ -20,10 +28,16 @@ class Ready(BaseModel):
         json_schema_extra={"examples": [{"status": "ready", "store": "ok", "prefect": "absent", "sequences": 21}]}
     )
 
-    status: Literal["ready", "degraded"] = Field(description="'degraded': labels serve, runs cannot start.")
+    status: Literal["ready", "degraded"] = Field(
+        description="'degraded': labels serve, but runs cannot start or some units are damaged."
+    )
     store: Literal["ok"]
     prefect: Literal["reachable", "unreachable", "absent"]
     sequences: int = Field(description="Ingested sequences in the store.")
+    damaged: list[DamagedUnit] = Field(
+        default_factory=list,
+        description="Damaged units: their routes answer 503; repair with autolabel store check --quarantine.",
+    )
 
 
 class ExportCreate(BaseModel):

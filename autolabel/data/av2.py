@@ -120,7 +120,7 @@ def _feather_columns(path: Path, what: str) -> list[str]:
     try:
         with pa.memory_map(str(path)) as source:
             return pa.ipc.open_file(source).schema.names
-    except (pa.ArrowException, OSError) as exc:
+    except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:  # a damaged footer's names are not text
         raise InputError(path, f"cannot read {what} as a feather (Arrow IPC) file: {_first_line(exc)}") from exc
 
 
@@ -135,7 +135,11 @@ def _read_table(path: Path, columns: tuple[str, ...], what: str) -> pa.Table:
     """The ``columns`` of a feather file; InputError naming it when unreadable or a column is missing."""
     _check_columns(path, columns, what)
     try:
-        return feather.read_table(path, columns=list(columns), memory_map=False)
+        table = feather.read_table(path, columns=list(columns), memory_map=False)
+        # Arrow does not check the data it reads (a damaged string column's offsets crash the
+        # process when its values are read): check every buffer here, while it is an error.
+        table.validate(full=True)
+        return table
     except (pa.ArrowException, OSError) as exc:
         raise InputError(path, f"cannot read {what} as a feather (Arrow IPC) file: {_first_line(exc)}") from exc
 

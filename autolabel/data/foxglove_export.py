@@ -20,8 +20,6 @@ from __future__ import annotations
 import base64
 import json
 import math
-import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +27,7 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
+from autolabel.atomic_file import atomic_writer
 from autolabel.data.types import Frame, Sequence, Track
 
 POINTS_TOPIC = "/lidar/points"
@@ -64,33 +63,25 @@ def write_foxglove_mcap(
     """
     path = Path(path)
     boxes_by_frame = _boxes_by_frame(tracks)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.fchmod(handle, 0o644)  # mkstemp makes it owner-only; an export is meant to be shared
     frames = boxes = 0
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            writer = Writer(stream, compression=CompressionType.ZSTD)
-            writer.start(profile="", library="autolabel")
-            points_channel = _register(writer, POINTS_TOPIC, "foxglove.PointCloud", POINTCLOUD_SCHEMA)
-            boxes_channel = _register(writer, BOXES_TOPIC, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)
-            for frame in sequence:
-                frames += 1
-                log_time = _nanoseconds(frame)
-                stamp = {"sec": log_time // 1_000_000_000, "nsec": log_time % 1_000_000_000}
-                frame_boxes = boxes_by_frame.get(frame.index, [])
-                boxes += len(frame_boxes)
-                for channel, message in (
-                    (points_channel, pointcloud_message(frame, stamp, frame_id)),
-                    (boxes_channel, scene_update_message(frame_boxes, stamp, frame_id)),
-                ):
-                    data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
-                    writer.add_message(channel, log_time=log_time, data=data, publish_time=log_time)
-            writer.finish()
-        os.replace(temp_name, path)
-    except BaseException:
-        Path(temp_name).unlink(missing_ok=True)
-        raise
+    with atomic_writer(path, "wb") as stream:  # created 0o666 less the umask: an export is shared
+        writer = Writer(stream, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="autolabel")
+        points_channel = _register(writer, POINTS_TOPIC, "foxglove.PointCloud", POINTCLOUD_SCHEMA)
+        boxes_channel = _register(writer, BOXES_TOPIC, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)
+        for frame in sequence:
+            frames += 1
+            log_time = _nanoseconds(frame)
+            stamp = {"sec": log_time // 1_000_000_000, "nsec": log_time % 1_000_000_000}
+            frame_boxes = boxes_by_frame.get(frame.index, [])
+            boxes += len(frame_boxes)
+            for channel, message in (
+                (points_channel, pointcloud_message(frame, stamp, frame_id)),
+                (boxes_channel, scene_update_message(frame_boxes, stamp, frame_id)),
+            ):
+                data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+                writer.add_message(channel, log_time=log_time, data=data, publish_time=log_time)
+        writer.finish()
     return FoxgloveExport(path=path, frames=frames, boxes=boxes)
 
 

@@ -14,13 +14,12 @@ y down, z forward), metres, as ``R_rect @ (Tr_velo_to_cam @ [p; 1])``.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from autolabel.atomic_file import write_atomic
 from autolabel.errors import InputError
 from autolabel.geometry import box_corners, wrap_angle
 
@@ -226,16 +225,8 @@ def write_text_atomic(path: Path, text: str) -> None:
 
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Replace ``path`` by ``data`` atomically (autolabel.atomic_file's policy)."""
+    write_atomic(path, data)
 
 
 def _format_line(key: str, matrix: np.ndarray) -> str:

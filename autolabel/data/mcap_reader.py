@@ -156,7 +156,9 @@ def _scan_topics(reader: McapReader, path: Path) -> tuple[list[PointCloudTopic],
                 if schema is not None:
                     schemas[schema.id] = schema
                 counts[channel.id] = counts.get(channel.id, 0) + 1
-    except (McapError, struct.error, ValueError) as error:
+    except (McapError, struct.error, ValueError, OSError, EOFError, MemoryError) as error:
+        # OSError: a damaged footer's offsets make the reader seek before the file's start;
+        # MemoryError: a damaged record length asks the MCAP library for a read of exabytes.
         raise InputError(path, f"cannot read the MCAP summary: {error}") from error
     found: dict[str, PointCloudTopic] = {}
     present: set[str] = set()
@@ -212,6 +214,10 @@ def _read_topic(
             cloud, header_stamp = _cloud_from_message(chosen.schema_name, channel.message_encoding, decoded)
         except InputError as error:
             raise InputError(path, f"{where}: {error.reason}") from error
+        except (AttributeError, TypeError) as error:
+            # The file's own schema (a damaged ROS 1 msgdef) decoded into a message that lacks
+            # PointCloud2's fields, or holds them with other types.
+            raise InputError(path, f"{where}: not a {chosen.schema_name} message: {error}") from error
         if channels is not None and cloud.channels != channels:
             raise InputError(path, f"{where}: channels {cloud.channels} differ from earlier {channels}")
         channels = cloud.channels

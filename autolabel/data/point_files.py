@@ -9,14 +9,14 @@ the count is logged (organised clouds mark "no return" with NaN).
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
+import re
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 import open3d as o3d
 
+from autolabel.atomic_file import atomic_path
 from autolabel.errors import InputError
 
 logger = logging.getLogger(__name__)
@@ -39,7 +39,12 @@ def read_point_file(path: str | Path) -> np.ndarray:
     declared = _declared_point_count(path, suffix)
     if declared == 0:
         return np.zeros((0, 3), dtype=np.float32)
-    cloud = o3d.t.io.read_point_cloud(str(path))
+    try:
+        cloud = o3d.t.io.read_point_cloud(str(path))
+    except (RuntimeError, UnicodeDecodeError) as error:  # a damaged header: open3d raises these too
+        text = re.sub(r"\x1b\[[0-9;]*m", "", str(error)).strip()  # open3d colours its messages
+        reason = text.splitlines()[0] if text else type(error).__name__
+        raise InputError(path, f"open3d could not read this {suffix} file: {reason}") from error
     if "positions" not in cloud.point:
         raise InputError(path, f"open3d could not read this {suffix} file (see its warning above)")
     positions = cloud.point["positions"].numpy().astype(np.float32, copy=False)
@@ -64,7 +69,7 @@ def write_point_file(path: str | Path, points: np.ndarray) -> None:
     Raises ValueError for an empty cloud (open3d cannot write one) or a wrong shape.
     """
     path = Path(path)
-    suffix = _checked_suffix(path)
+    _checked_suffix(path)  # refuses a format open3d cannot write, before any work
     points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] < 3:
         raise ValueError(f"points must be (N, C>=3), got {points.shape}")
@@ -74,17 +79,10 @@ def write_point_file(path: str | Path, points: np.ndarray) -> None:
     cloud.point["positions"] = o3d.core.Tensor(np.ascontiguousarray(points[:, :3], dtype=np.float32))
     if points.shape[1] >= 4:
         cloud.point["intensity"] = o3d.core.Tensor(np.ascontiguousarray(points[:, 3:4], dtype=np.float32))
-    path.parent.mkdir(parents=True, exist_ok=True)
     # open3d picks the format from the suffix, so the temporary name keeps it.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix)
-    os.close(fd)
-    try:
-        if not o3d.t.io.write_point_cloud(tmp, cloud, write_ascii=False):
+    with atomic_path(path, keep_suffix=True) as temporary:
+        if not o3d.t.io.write_point_cloud(str(temporary), cloud, write_ascii=False):
             raise OSError(f"open3d failed to write {path}")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _checked_suffix(path: Path) -> str:

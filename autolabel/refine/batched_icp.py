@@ -74,7 +74,8 @@ def crop_around_boxes(
     margin: metres the box grows on every side but the bottom, one for all or (B,) per box;
     points lower than ``ground_clearance`` above the box's bottom are the ground and dropped.
     Returns (B, capacity, 3) float32 canonical coordinates (0 where padded) and (B, capacity)
-    bool valid; a box with more points than ``capacity`` keeps a random subset (seeded by ``seed``).
+    bool valid; a box with more points than ``capacity`` keeps a random subset (seeded by ``seed``;
+    the same points and order whatever the other boxes of the batch).
     """
     batch = boxes.shape[0]
     out = torch.zeros(batch, capacity, 3, dtype=torch.float32, device=boxes.device)
@@ -99,10 +100,13 @@ def crop_around_boxes(
     local, point_index, box_index = local[keep], point_index[keep], box_index[keep]
     if len(box_index) == 0:
         return out, valid
-    # Random subset per box: sort by (box, random key) and keep the first ``capacity`` of each.
+    # Random subset per box: sort by (box, random key) and keep the first ``capacity`` of each. The
+    # key is the point's rank in one seeded permutation of the whole sweep, not a draw per candidate:
+    # a box's subset then depends on its own points alone, never on which other boxes share the batch
+    # (a track's labels must not change with the tracks labelled beside it); distinct keys, no ties.
     generator = torch.Generator().manual_seed(seed)
-    key = torch.randint(0, 1 << 31, (len(box_index),), generator=generator).to(box_index.device)
-    order = torch.argsort(box_index * (1 << 31) + key)
+    key = torch.randperm(len(xyz), generator=generator).to(box_index.device)[point_index]
+    order = torch.argsort(box_index * len(xyz) + key)
     box_sorted = box_index[order]
     counts = torch.bincount(box_sorted, minlength=batch)
     starts = torch.cumsum(counts, 0) - counts

@@ -113,6 +113,8 @@ def _lane_members(layout: StreetLayout, plan: ScenePlan, config: SimConfig, dire
         if kind == "vehicle":
             weights = np.array([traffic.van_fraction if c == "Van" else 1 - traffic.van_fraction
                                 for c in vehicle_kinds])
+            if weights.sum() == 0:  # van_fraction splits Car from Van; the one kind listed takes all
+                weights = np.ones(len(vehicle_kinds))
             category = vehicle_kinds[int(rng.choice(len(vehicle_kinds), p=weights / weights.sum()))]
         size = sample_size(category, rng)
         u = direction * rng.uniform(lo, hi)

@@ -20,7 +20,6 @@ never sees half a checkpoint.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
@@ -30,6 +29,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from autolabel.atomic_file import atomic_writer
 from autolabel.config import config_from_dict, config_to_dict
 from autolabel.errors import ConfigError, InputError
 from autolabel.model.build import build_model
@@ -136,16 +136,8 @@ def save_checkpoint(
         "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
         "torch_version": str(torch.__version__),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(temporary, "wb") as handle:
-            torch.save(state, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
+    with atomic_writer(path, "wb") as handle:
+        torch.save(state, handle)
     return path
 
 

@@ -2,7 +2,8 @@
 
 Bad input (autolabel.errors.InputError, ConfigError) ends the command with exit code 2 and
 a one-line message naming the file and line; the group does it, so every command gets it,
-also under typer's CliRunner. Nothing else is caught: real bugs keep their traceback.
+also under typer's CliRunner. Nothing else is caught: real bugs keep their traceback. Prefect
+prints nothing of its own unless ``autolabel --verbose`` (flows.cli.prefect_output).
 """
 
 from __future__ import annotations
@@ -11,17 +12,27 @@ import typer
 from typer.core import TyperGroup
 
 from autolabel.errors import ConfigError, InputError
+from flows.cli.prefect_output import prefect_output
 
 
 class BadInputExitsTwo(TyperGroup):
     """A typer group that turns bad-input errors into `error: FILE:LINE: reason` and exit 2."""
 
     def invoke(self, ctx: typer.Context) -> object:
-        try:
-            return super().invoke(ctx)
-        except (InputError, ConfigError) as error:
-            typer.echo(f"error: {error}", err=True)
-            raise typer.Exit(2) from error
+        with prefect_output(verbose=bool(ctx.params.get("verbose"))):
+            try:
+                return super().invoke(ctx)
+            except (InputError, ConfigError) as error:
+                typer.echo(f"error: {error}", err=True)
+                raise typer.Exit(2) from error
+
+
+def _global_options(
+    verbose: bool = typer.Option(
+        False, "--verbose", "-v", help="Show Prefect's own logs (its server, every flow and task run)."
+    ),
+) -> None:
+    """Semi-supervised 3D LiDAR auto-labelling: simulate, ingest, track, train and serve."""
 
 
 def build_app() -> typer.Typer:
@@ -34,6 +45,7 @@ def build_app() -> typer.Typer:
         semim_commands,
         serve_command,
         simulate_command,
+        store_command,
         tracker_commands,
         train_command,
     )
@@ -46,6 +58,7 @@ def build_app() -> typer.Typer:
         add_completion=False,
         pretty_exceptions_enable=False,
     )
+    app.callback()(_global_options)  # read by BadInputExitsTwo.invoke, before the command runs
     for module in (
         simulate_command,
         ingest_command,
@@ -55,6 +68,7 @@ def build_app() -> typer.Typer:
         tracker_commands,
         semim_commands,
         serve_command,
+        store_command,
         demo_command,
     ):
         module.register(app)

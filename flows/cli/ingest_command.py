@@ -1,6 +1,6 @@
 """``autolabel ingest``: load a KITTI tracking root, MCAP recordings or Argoverse 2 logs into the store.
 
-    autolabel ingest --format kitti --src ../kitti/training --dataset kitti [--store ./data/store]
+    autolabel ingest --format kitti --src ../kitti/training --dataset kitti [--store ROOT]
     autolabel ingest --format mcap --src drive.mcap --dataset ouster [--topic /points]
     autolabel ingest --format av2 --src ../av2/sensor/val --dataset av2   (a log folder or a folder of logs)
 
@@ -17,6 +17,7 @@ from pathlib import Path
 import typer
 
 from autolabel.errors import InputError
+from flows.cli.store_root import StoreRootOption
 from storage.ingest import ingest_kitti, ingest_mcap
 from storage.ingest_av2 import ingest_av2
 from storage.layout import DEFAULT_STORE_ROOT, open_store
@@ -38,7 +39,7 @@ def ingest(
         help="KITTI root (velodyne/, label_02/, calib/), .mcap file/folder, or AV2 log folder (sensors/lidar/)",
     ),
     dataset: str = typer.Option(..., "--dataset", help="dataset name in the store"),
-    store_root: Path = typer.Option(DEFAULT_STORE_ROOT, "--store", help="store root folder"),
+    store_root: StoreRootOption = DEFAULT_STORE_ROOT,
     sequence: list[str] = typer.Option(
         [], "--sequence", help="KITTI: only these sequences (repeatable); MCAP: the sequence name of one file"
     ),

@@ -28,6 +28,8 @@ import typer
 
 from autolabel.errors import InputError
 from flows.cli.json_config import read_json_object
+from flows.cli.store_root import StoreRootOption
+from storage.layout import DEFAULT_STORE_ROOT
 from storage.runs import RunConflict
 
 
@@ -43,9 +45,6 @@ class LabellerOption(StrEnum):
     online = "online"
 
 
-StoreOption = Annotated[
-    Path | None, typer.Option("--store", help="Store root (default: AUTOLABEL_STORE_ROOT or data/store).")
-]
 RunIdOption = Annotated[
     str | None, typer.Option("--run-id", help="Run id (default: the Prefect flow run id); a re-run adds nothing.")
 ]
@@ -67,10 +66,6 @@ def read_overrides(path: Path | None) -> dict[str, Any] | None:
     return read_json_object(path, "SemimConfig")
 
 
-def _store(store: Path | None) -> str | None:
-    return None if store is None else str(store)
-
-
 def _metrics_line(metrics: dict[str, float]) -> str:
     return ", ".join(f"{name} {value:.4g}" for name, value in metrics.items())
 
@@ -87,7 +82,7 @@ def semim_command(
     pretrain: Annotated[bool, typer.Option("--pretrain", help="Pre-train on --labeled instead.")] = False,
     to_end: Annotated[bool, typer.Option("--to-end", help="Pseudo-label each object to the last frame.")] = False,
     config: ConfigOption = None,
-    store: StoreOption = None,
+    store: StoreRootOption = DEFAULT_STORE_ROOT,
     run_id: RunIdOption = None,
 ) -> None:
     """SEMIM: pre-train on --labeled, pseudo-label --unlabeled, train a new model on both."""
@@ -98,11 +93,11 @@ def semim_command(
         if pretrain and pretrained is not None:
             raise InputError(None, "give --pretrained MODEL or --pretrain, not both")
         # The flow pre-trains when given no model; the command starts from the shipped one.
-        pretrained = None if pretrain else default_model(pretrained, None, _store(store))
+        pretrained = None if pretrain else default_model(pretrained, None, str(store))
         result = semim(
             labeled, unlabeled, preset.value, read_overrides(config), split_names(labeled_sequences),
             split_names(unlabeled_sequences), to_end=to_end, pretrained_model=pretrained,
-            run_id=run_id, store_root=_store(store),
+            run_id=run_id, store_root=str(store),
         )  # fmt: skip
     except RunConflict as error:
         raise InputError(None, str(error)) from error
@@ -140,7 +135,7 @@ def auto_label_command(
         typer.Option("--labeller", help="offline: registration passes with the model's motion prior, fused and "
                      "smoothed; registration: the same with no model; online: the model frame by frame."),
     ] = LabellerOption.offline,
-    store: StoreOption = None,
+    store: StoreRootOption = DEFAULT_STORE_ROOT,
     run_id: RunIdOption = None,
 ) -> None:
     """Auto-label a stored dataset (--dataset) or one KITTI sequence (--data --sequence --init --out)."""
@@ -162,7 +157,7 @@ def auto_label_command(
             result = auto_label_kitti(
                 str(data), sequence, str(init), str(out), adapt, keyframes, to_end, model,
                 None if checkpoint is None else str(checkpoint), labeled, preset.value, read_overrides(config),
-                sim_sequences, sim_frames, seed, pretrain, labeller.value, run_id=run_id, store_root=_store(store),
+                sim_sequences, sim_frames, seed, pretrain, labeller.value, run_id=run_id, store_root=str(store),
             )  # fmt: skip
             typer.echo(f"{result.path}: labels of run {result.label_run_id} (model {result.model_id}), "
                        f"dataset {result.dataset}")  # fmt: skip
@@ -173,14 +168,14 @@ def auto_label_command(
 
 def _label_dataset(
     dataset: str, model: str | None, checkpoint: Path | None, keyframes: int | None, to_end: bool,
-    sequences: list[str] | None, init_run: str | None, labeller: str, store: Path | None, run_id: str | None,
+    sequences: list[str] | None, init_run: str | None, labeller: str, store: Path, run_id: str | None,
 ) -> None:  # fmt: skip
     from flows.auto_label import auto_label
 
     result = auto_label(
         dataset, model_id=model, checkpoint=None if checkpoint is None else str(checkpoint), sequences=sequences,
         keyframes=keyframes, to_end=to_end, init_run_id=init_run, labeller=labeller, run_id=run_id,
-        store_root=_store(store),
+        store_root=str(store),
     )  # fmt: skip
     typer.echo(f"run {result.run_id}: auto-labelled {', '.join(result.sequences)} of {result.dataset}")
     typer.echo(_metrics_line(result.metrics))

@@ -1,23 +1,23 @@
 """``autolabel serve`` (the HTTP API under uvicorn) and ``autolabel keys`` (its API keys).
 
-    autolabel serve --host 127.0.0.1 --port 8000 [--store ./data/store]
+    autolabel serve --host 127.0.0.1 --port 8000 [--store ROOT]   (default: AUTOLABEL_STORE_ROOT, ./data/store)
     autolabel keys create --scope read|write [--name NAME]    # the key is the last line printed
     autolabel keys list
     autolabel keys revoke KEY_ID
 
 The app is named by the string "api.main:create_app" (uvicorn's factory mode), so flows never
-imports api. The API reads its settings from ``AUTOLABEL_*`` environment variables; ``--store``
-sets ``AUTOLABEL_STORE_ROOT`` for it.
+imports api. The API reads its settings from ``AUTOLABEL_*`` environment variables; every command
+here reads the store root as flows.cli.store_root says, and serve hands it to the API.
 """
 
 from __future__ import annotations
 
 import os
 from enum import StrEnum
-from pathlib import Path
 
 import typer
 
+from flows.cli.store_root import STORE_ROOT_VARIABLE, StoreRootOption
 from storage.api_keys import create_key, list_keys, revoke_key
 from storage.layout import DEFAULT_STORE_ROOT, open_store
 
@@ -32,16 +32,14 @@ class KeyScope(StrEnum):
 def serve(
     host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on (0.0.0.0: every interface)."),
     port: int = typer.Option(8000, "--port", min=1, max=65535, help="TCP port."),
-    store_root: Path | None = typer.Option(
-        None, "--store", help="Store root (default: AUTOLABEL_STORE_ROOT, else ./data/store)."
-    ),
+    store_root: StoreRootOption = DEFAULT_STORE_ROOT,
     log_level: str = typer.Option("info", "--log-level", help="uvicorn log level."),
 ) -> None:
     """Serve the HTTP API (FastAPI under uvicorn) until interrupted."""
     import uvicorn  # only this command needs it
 
-    if store_root is not None:
-        os.environ["AUTOLABEL_STORE_ROOT"] = str(store_root)
+    # The app reads its settings from the environment: hand it the root this command resolved.
+    os.environ[STORE_ROOT_VARIABLE] = str(store_root)
     # One process: the rate limiter and the snapshot caches live in it.
     uvicorn.run(APP_FACTORY, factory=True, host=host, port=port, log_level=log_level, workers=1)
 
@@ -49,7 +47,7 @@ def serve(
 def create(
     scope: KeyScope = typer.Option(..., "--scope", help="read: GET routes only; write: also runs, corrections."),
     name: str | None = typer.Option(None, "--name", help="A name to recognise the key by."),
-    store_root: Path = typer.Option(DEFAULT_STORE_ROOT, "--store", help="Store root folder."),
+    store_root: StoreRootOption = DEFAULT_STORE_ROOT,
 ) -> None:
     """Make a new API key and print it, once, as the last line (it cannot be shown again)."""
     try:
@@ -62,7 +60,7 @@ def create(
 
 
 def list_command(
-    store_root: Path = typer.Option(DEFAULT_STORE_ROOT, "--store", help="Store root folder."),
+    store_root: StoreRootOption = DEFAULT_STORE_ROOT,
 ) -> None:
     """List the keys: id, scope, name, creation time (never the keys themselves)."""
     for record in list_keys(open_store(store_root)):
@@ -71,7 +69,7 @@ def list_command(
 
 def revoke(
     key_id: str = typer.Argument(..., help="The key's id, as `keys list` shows it."),
-    store_root: Path = typer.Option(DEFAULT_STORE_ROOT, "--store", help="Store root folder."),
+    store_root: StoreRootOption = DEFAULT_STORE_ROOT,
 ) -> None:
     """Revoke a key: requests with it get 401 from then on."""
     if not revoke_key(open_store(store_root), key_id):

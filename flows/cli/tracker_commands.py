@@ -2,7 +2,8 @@
 
 track: every track of the init label file starts from its first labelled box and is followed
 over the frames its labels span (the standard single-object-tracking protocol), or to the last
-frame of the sequence with --to-end (then only each track's first box is read). Output:
+frame of the sequence with --to-end (then only each track's first box is read). A track of one
+box (a "first boxes" file) has no span: it is followed to the last frame, and a note says so. Output:
 PRED_DIR/SEQ.txt, KITTI label_02 lines with the same track ids and a score column.
 
 eval: Success / Precision per category and the frame-weighted mean; a ground-truth track with
@@ -26,7 +27,7 @@ from autolabel.data.types import CATEGORIES, Sequence, Track
 from autolabel.errors import InputError
 from autolabel.metrics import aggregate, evaluate_predicted_track, format_table, plot_curves, report_to_dict
 from autolabel.network_tracker import NetworkTracker
-from autolabel.tracking import Tracker, TrackingConfig, TrackRequest, track
+from autolabel.tracking import Tracker, TrackingConfig, TrackRequest, request_from_first_box, track
 
 DEFAULT_THREADS = 2
 """Torch threads unless --threads says otherwise (fastest on the 2-core machines we target)."""
@@ -66,21 +67,19 @@ def build_requests(
     sequence: Sequence, init_tracks: list[Track], categories: tuple[str, ...], to_end: bool, init_path: Path
 ) -> list[TrackRequest]:
     """One request per init track of ``categories``: first labelled box, over its labelled span
-    (to the sequence's last frame when ``to_end``). InputError when none is left."""
+    (to the sequence's last frame when ``to_end``, or when the track holds one box; a note on
+    stderr says how many). InputError when none is left."""
     chosen = [t for t in init_tracks if t.category in categories and len(t)]
     if not chosen:
         raise InputError(init_path, f"no boxes of category {' / '.join(categories)} to start tracks from")
-    return [
-        TrackRequest(
-            sequence=sequence,
-            track_id=t.track_id,
-            category=t.category,
-            first_frame=int(t.frames[0]),
-            first_box=t.boxes[0],
-            last_frame=len(sequence) - 1 if to_end else int(t.frames[-1]),
+    single = sum(len(t) == 1 for t in chosen)
+    if single and not to_end:
+        typer.echo(
+            f"note: {single} of {len(chosen)} tracks of {init_path} hold one box each: they are followed to "
+            f"the sequence's last frame (--to-end does so for every track)",
+            err=True,
         )
-        for t in chosen
-    ]
+    return [request_from_first_box(sequence, t, to_end) for t in chosen]
 
 
 def _make_tracker(checkpoint: Path | None, baseline: Baseline | None, device: str) -> Tracker:

@@ -90,6 +90,12 @@ class ApiEnv:
 
 
 def make_env(data_root: Path, runs_backend: RunsBackend | None = None, **overrides: object) -> ApiEnv:
+    """The synth store under ``data_root``, an app over it, and a read and a write key.
+
+    The per-key budgets of corrections and exports are lifted (tests/api/test_limits.py sets
+    its own), so the shared read key's many exports across this folder's tests never get 429.
+    """
+    overrides = {"export_burst": 10_000, "correction_burst": 10_000} | overrides
     store = build_store(data_root / "store")
     settings = Settings(store_root=store.root, data_roots=(data_root,), **overrides)
     client = TestClient(create_app(settings, runs_backend=runs_backend), raise_server_exceptions=False)
@@ -108,3 +114,14 @@ def api_env(tmp_path_factory: pytest.TempPathFactory) -> ApiEnv:
 def writable_env(tmp_path: Path) -> ApiEnv:
     """A fresh store for a test that writes (corrections, exports)."""
     return make_env(tmp_path)
+
+
+@pytest.fixture(scope="session")
+def evaluate_deployment(prefect_harness: None) -> str:
+    """Register the project's evaluate flow as deployment 'evaluate/autolabel'; -> the Prefect API URL."""
+    from prefect.settings import PREFECT_API_URL
+
+    from flows.evaluate import evaluate
+
+    evaluate.to_deployment(name="autolabel").apply()
+    return str(PREFECT_API_URL.value())

@@ -17,6 +17,7 @@ READ_ROUTES = [
     "/sequences/synth:s1",
     "/sequences/synth:s1/tracks",
     "/sequences/synth:s1/frames/0/boxes",
+    "/sequences/synth:s1/frames/0/points",
     "/tracks/synth:s1:ingest:1",
     "/review-queue",
     "/runs/r1",
@@ -26,6 +27,7 @@ READ_ROUTES = [
 WRITE_ROUTES = [
     ("/runs", {"flow": "semim", "parameters": {}}),
     ("/tracks/synth:s1:run-r1:1/corrections", {"boxes": []}),
+    ("/sequences/synth:s1/tracks", {"category": "Car", "boxes": []}),
     ("/sequences/synth:s1/exports", {"format": "openlabel", "target": "x.json"}),
 ]
 
@@ -39,7 +41,7 @@ def _concrete(path: str) -> str:
 def test_every_route_but_health_needs_a_key(api_env: ApiEnv) -> None:
     paths = api_env.client.app.openapi()["paths"]
     routes = [(m.upper(), path) for path, item in paths.items() for m in item] + [("GET", "/openapi.json")]
-    assert len(routes) == 15
+    assert len(routes) == 18  # 15, and the review page's points, fit-box and new-track routes
     for method, path in routes:
         response = api_env.client.request(method, _concrete(path), json={})
         if path == "/health":
@@ -86,8 +88,12 @@ def test_authentication_comes_before_body_validation(api_env: ApiEnv, path: str)
     assert api_env.client.post(path, json={"unexpected": 1}).status_code == 401
     wrong = api_env.client.post(path, content=broken["content"], headers=broken["headers"] | {"X-API-Key": "nonsense"})
     assert wrong.status_code == 401 and wrong.headers["www-authenticate"] == "Bearer"
-    # With a valid key the body is checked as usual.
-    valid = api_env.client.post(path, content=broken["content"], headers=broken["headers"] | api_env.read)
+    # A read key on a write route is refused for its scope (403), whatever the body holds.
+    for body in ({"content": broken["content"]}, {"content": b'{"boxes": [{"x": NaN}]}'}):
+        read = api_env.client.post(path, **body, headers=broken["headers"] | api_env.read)
+        assert read.status_code == 403 and "needs a write key" in read.json()["detail"], read.text
+    # With a write key the body is checked as usual.
+    valid = api_env.client.post(path, content=broken["content"], headers=broken["headers"] | api_env.write)
     assert valid.status_code == 422 and valid.json()["detail"][0]["type"] == "json_invalid"
 
 

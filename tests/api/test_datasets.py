@@ -41,9 +41,14 @@ def test_unknown_dataset_is_404(api_env: ApiEnv) -> None:
     assert "nope" in response.json()["detail"]
 
 
-@pytest.mark.parametrize("name", ["_schema", "a b", "..", "x" * 129])
+@pytest.mark.parametrize("name", ["_schema", "a b", "-a", "a;b", "x" * 129])
 def test_malformed_dataset_name_is_422(api_env: ApiEnv, name: str) -> None:
     response = api_env.client.get(f"/datasets/{name}/sequences", headers=api_env.read)
-    assert response.status_code in (404, 422)  # ".." is normalised away by the client: no route
-    if response.status_code == 422:
-        assert response.json()["detail"][0]["loc"] == ["path", "dataset"]
+    assert response.status_code == 422, response.text
+    assert response.json()["detail"][0]["loc"] == ["path", "dataset"]
+
+
+def test_dot_dot_never_reaches_a_dataset_route(api_env: ApiEnv) -> None:
+    """The client normalises ``/datasets/../sequences`` to ``/sequences``: no dataset route."""
+    response = api_env.client.get("/datasets/../sequences", headers=api_env.read)
+    assert response.status_code == 404 and "detail" in response.json()

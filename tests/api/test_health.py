@@ -35,7 +35,7 @@ def test_health_needs_no_key(api_env: ApiEnv) -> None:
 def test_ready_reports_store_and_absent_prefect(api_env: ApiEnv) -> None:
     response = api_env.client.get("/ready", headers=api_env.read)
     assert response.status_code == 200
-    assert response.json() == {"status": "ready", "store": "ok", "prefect": "absent", "sequences": 2}
+    assert response.json() == {"status": "ready", "store": "ok", "prefect": "absent", "sequences": 2, "damaged": []}
 
 
 def test_ready_needs_a_key(api_env: ApiEnv) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import re
 from pathlib import Path
 
 import pytest
@@ -60,20 +62,46 @@ def test_symlinks_that_leave_the_roots_are_refused(roots: list[Path], tmp_path: 
     assert resolve_inside("inside/x", roots) == roots[0] / "kitti" / "x"
 
 
+def _expected(value: str, root: Path) -> Path | None:
+    """Where ``value`` should land, by the documented rules (no symlinks under ``root``), or None
+    when it must be refused: empty, a backslash, a URL scheme or drive letter, a leading '~', a
+    '..' component, or a location outside ``root``."""
+    if not value or "\\" in value or value.startswith("~") or ".." in value.split("/"):
+        return None
+    if re.match(r"[A-Za-z][A-Za-z0-9+.-]*:", value):
+        return None
+    target = Path(os.path.normpath(value if value.startswith("/") else os.path.join(root, value)))
+    return target if target == root or target.is_relative_to(root) else None
+
+
 @settings(max_examples=300, deadline=None)
 @given(
     st.lists(st.sampled_from(["a", "b", ".", "/", "~", ":", "\\", "..", "//", "file:", "/etc", "-"]), max_size=12).map(
         "".join
     )
 )
-def test_whatever_is_accepted_lies_inside_a_root(tmp_path_factory: pytest.TempPathFactory, value: str) -> None:
+def test_a_path_is_accepted_exactly_when_it_lies_inside_a_root(
+    tmp_path_factory: pytest.TempPathFactory, value: str
+) -> None:
     root = tmp_path_factory.getbasetemp().resolve() / "hypothesis-root"
     root.mkdir(exist_ok=True)
+    expected = _expected(value, root)
     try:
         resolved = resolve_inside(value, [root])
     except PathRefused:
+        assert expected is None, f"{value!r} refused, expected {expected}"
         return
-    assert resolved == root or resolved.is_relative_to(root)
+    assert resolved == expected, value
+
+
+@pytest.mark.parametrize("value", ["a", "a/./b//", ".", "-", "b-a", "/ROOT/x", "/ROOT"])
+def test_the_oracle_and_the_resolver_agree_on_accepted_paths(tmp_path: Path, value: str) -> None:
+    """Paths the property test's alphabet can build that must be accepted (so neither the
+    property nor its oracle can pass by refusing everything)."""
+    root = tmp_path.resolve()
+    value = value.replace("/ROOT", str(root))
+    expected = _expected(value, root)
+    assert expected is not None and resolve_inside(value, [root]) == expected
 
 
 def test_run_parameters_are_checked_where_they_name_paths(roots: list[Path]) -> None:

@@ -6,10 +6,12 @@ that records what it was asked and reports a configurable number of unfinished r
 
 from __future__ import annotations
 
+import asyncio
 import uuid
 from datetime import UTC, datetime
 from pathlib import Path
 
+import httpx
 import pytest
 
 from api.errors import ServiceUnavailable
@@ -220,3 +222,34 @@ def test_real_prefect_client_on_a_dead_url_is_503(tmp_path: Path) -> None:
     ready = env.client.get("/ready", headers=env.read).json()
     assert (ready["status"], ready["prefect"]) == ("degraded", "unreachable")
     assert env.client.get("/sequences/synth:s1", headers=env.read).status_code == 200
+
+
+class SlowRuns(RecordingRuns):
+    """RecordingRuns whose server takes a while to count and to start (as a real one does)."""
+
+    async def start(self, deployment: str, parameters: dict) -> FlowRunInfo:
+        await asyncio.sleep(0.02)
+        return await super().start(deployment, parameters)
+
+    async def count_unfinished(self) -> int:
+        await asyncio.sleep(0.02)
+        return await super().count_unfinished()
+
+
+def test_queue_limit_holds_under_concurrent_posts(tmp_path: Path) -> None:
+    """Twelve POST /runs at once with room for three: exactly three start, the rest get 429."""
+    runs = SlowRuns()
+    env = make_env(tmp_path, runs_backend=runs, max_queued_runs=3, run_burst=50)
+    app = env.client.app
+
+    async def post_all() -> list[int]:
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://api") as client:
+            answers = await asyncio.gather(
+                *(client.post("/runs", json={"flow": "evaluate"}, headers=env.write) for _ in range(12))
+            )
+        return [answer.status_code for answer in answers]
+
+    codes = asyncio.run(post_all())
+    assert sorted(codes) == [202] * 3 + [429] * 9
+    assert len(runs.started) == 3

@@ -6,6 +6,7 @@ not how well (that is the tracker's and SEMIM's tests' business).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,8 @@ import pytest
 
 from autolabel.data.kitti import read_calib, read_labels, write_labels
 from autolabel.errors import InputError
+from autolabel.iou import center_distance, iou_3d
+from autolabel.metrics import precision, success
 from autolabel.refine.keyframes import keyframe_track, select_keyframes
 from flows.auto_label import auto_label
 from flows.auto_label_kitti import auto_label_kitti
@@ -94,6 +97,7 @@ def test_bad_requests_fail_with_input_errors_and_a_started_run_is_recorded_faile
         auto_label("absent", model_id=MODEL, store_root=root)
 
 
+@pytest.mark.slow
 def test_evaluating_stored_ground_truth_scores_100_and_a_model_scores_every_track(store: Store) -> None:
     gt = truth(store)
     write_tracks(store, LABELLED, "0000", gt, "gt-copy", source="human_reviewed")
@@ -104,12 +108,29 @@ def test_evaluating_stored_ground_truth_scores_100_and_a_model_scores_every_trac
     assert perfect.metrics["precision_Car"] == pytest.approx(100.0) and perfect.metrics["success_Car"] >= 97.5
     scored = evaluate(LABELLED, model_id=MODEL, category="Car", run_id="ev-model", store_root=str(store.root))
     cars = [t for t in gt if t.category == "Car"]
-    assert scored.metrics["tracks"] == len(cars) and 0.0 <= scored.metrics["success"] <= 100.0
+    assert scored.metrics["tracks"] == len(cars)
     assert set(scored.metrics) == {"success", "precision", "frames", "tracks", "success_Car", "precision_Car"}
+
+    # The reference, computed another way: the same model's labels stored by auto_label, matched
+    # to the ground truth by track id and frame by hand, every Car frame pooled.
+    auto_label(LABELLED, model_id=MODEL, run_id="ev-reference", store_root=str(store.root))
+    labels = {t.track_id: t for t in read_tracks(connect(store), LABELLED, "0000", run_id="ev-reference")}
+    ious, errors = [], []
+    for track in cars:
+        label = labels[track.track_id]
+        at = np.searchsorted(label.frames, track.frames)
+        np.testing.assert_array_equal(label.frames[at], track.frames)
+        ious.append(iou_3d(label.boxes[at], track.boxes))
+        errors.append(center_distance(label.boxes[at], track.boxes))
+    assert scored.metrics["frames"] == sum(len(t) for t in cars)
+    assert scored.metrics["success"] == pytest.approx(success(np.concatenate(ious)))
+    assert scored.metrics["precision"] == pytest.approx(precision(np.concatenate(errors)))
+    assert scored.metrics["success"] < perfect.metrics["success"] - 10  # an untrained model is far from the truth
     record = read_run(store, "ev-model")
     assert record is not None and record.metrics == scored.metrics
 
 
+@pytest.mark.slow
 def test_the_schedule_labels_each_ingest_once(store: Store, sim_root: Path) -> None:
     root = str(store.root)
     first = auto_label_new(model_id=MODEL, run_id="hourly-1", store_root=root)
@@ -143,3 +164,17 @@ def test_kitti_files_in_and_out_with_a_keyframes_only_label_file(store: Store, s
     assert result.metrics["tracks"] == len(keyframes)
     stored_init = read_tracks(connect(store), result.dataset, "0001", run_id="kitti-1.init")
     assert {t.source for t in stored_init} == {"human_reviewed"} and len(stored_init) == len(keyframes)
+
+
+def test_a_first_boxes_init_file_is_followed_to_the_sequence_end(store: Store, sim_root: Path, tmp_path: Path) -> None:
+    """Issue 13: an init file of one box per track, without to_end, used to label nowhere."""
+    calib = read_calib(sim_root / "calib" / "0001.txt")
+    gt = read_labels(sim_root / "label_02" / "0001.txt", calib)
+    init = tmp_path / "first-boxes.txt"
+    write_labels(init, [replace(t, frames=t.frames[:1], boxes=t.boxes[:1], scores=None) for t in gt], calib)
+    result = auto_label_kitti(str(sim_root), "0001", str(init), str(tmp_path / "pred"), labeller="registration",
+                              run_id="kitti-first", store_root=str(store.root))  # fmt: skip
+    predicted = {t.track_id: t for t in read_labels(result.path, calib)}
+    assert sorted(predicted) == sorted(t.track_id for t in gt)
+    for track in gt:
+        np.testing.assert_array_equal(predicted[track.track_id].frames, np.arange(track.frames[0], 12))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 import flows.cli
@@ -27,6 +28,7 @@ def _scores(out: str) -> dict[str, list[float]]:
     return rows
 
 
+@pytest.mark.slow
 def test_demo_runs_semim_labels_the_unlabelled_set_and_reruns_idempotently(
     prefect_harness: None, tmp_path: Path
 ) -> None:
@@ -36,10 +38,18 @@ def test_demo_runs_semim_labels_the_unlabelled_set_and_reruns_idempotently(
     first = runner.invoke(app, ["demo", "--root", str(tmp_path), *TINY])
     assert first.exit_code == 0, first.output
     scores = _scores(first.stdout)
-    assert all(len(v) == 4 and all(0 <= x <= 100 for x in v) for v in scores.values())
+    store = open_store(tmp_path / "store")
+    # Each cell is the evaluation run the demo recorded for that model and dataset, rounded.
+    models = {"pre-trained (supervised)": "demo-semim-0.pretrain", "SEMIM": "demo-semim-0.mixed"}
+    for name, model_id in models.items():
+        recorded = []
+        for dataset in ("demo-unlabelled", "demo-test"):
+            run = read_run(store, f"demo-semim-0-eval-{dataset}-{model_id}")
+            assert run is not None and run.status == "completed" and run.metrics["tracks"] > 0
+            recorded += [run.metrics["success"], run.metrics["precision"]]
+        assert scores[name] == pytest.approx(recorded, abs=0.051), name
     assert "auto-labels of demo-unlabelled: run 'demo-semim-0.label'" in first.stdout
 
-    store = open_store(tmp_path / "store")
     assert read_run(store, "demo-semim-0").status == "completed"
     assert get_model(store, "demo-semim-0.mixed").parent == "demo-semim-0.pretrain"
     gt = read_tracks(connect(store), "demo-unlabelled", "0000", source="ground_truth")

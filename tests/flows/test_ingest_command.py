@@ -23,8 +23,8 @@ def ingest(*args: str) -> Result:
 
 
 @pytest.fixture
-def small_root(kitti_root: Path, tmp_path: Path) -> Path:
-    return small_kitti_root(kitti_root, tmp_path / "kitti")
+def small_root(kitti_layout_root: Path, tmp_path: Path) -> Path:
+    return small_kitti_root(kitti_layout_root, tmp_path / "kitti")
 
 
 def test_kitti_ingest_prints_a_summary(small_root: Path, tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ TINY = ("--steps", "2", "--epochs", "1", "--sequences", "1", "--frames", "6", "-
         "--eval-frames", "4", "--quick-frames", "3", "--no-progress")  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_tiny_pretrain_writes_weights_configs_fingerprints_and_metrics(tmp_path: Path) -> None:
     out = tmp_path / "m.pt"
     result = CliRunner().invoke(flows.cli.app, ["pretrain", "--out", str(out), *TINY])

@@ -57,6 +57,7 @@ def semim_model(cli, store: Store) -> str:
     return "cli-semim.mixed"
 
 
+@pytest.mark.slow
 def test_semim_trains_and_registers_the_mixed_model(semim_model: str, store: Store) -> None:
     model = get_model(store, semim_model)
     assert (model.parent, model.datasets) == ("cli-semim.pretrain", (LABELLED, UNLABELLED))
@@ -102,6 +103,7 @@ def test_keyframes_and_the_registration_labeller_need_no_model(cli, store: Store
     assert code == 2 and "uses no model" in err
 
 
+@pytest.mark.slow
 def test_adapt_a_model_to_a_kitti_sequence_on_generated_simulated_data(
     cli, semim_model: str, store: Store, sim_root: Path, tmp_path: Path
 ) -> None:

@@ -70,6 +70,7 @@ def run_cli(store: Store, *args: str | Path) -> tuple[int, str, str]:
     return result.exit_code, result.stdout, result.stderr
 
 
+@pytest.mark.slow
 def test_auto_label_a_kitti_sequence_without_a_model_uses_the_shipped_one(
     store: Store, sim_root: Path, tmp_path: Path
 ) -> None:

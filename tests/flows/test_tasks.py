@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -191,13 +192,24 @@ def test_artifacts_have_valid_keys_and_a_metrics_table() -> None:
     ]  # fmt: skip
 
 
-def test_task_runner_setting() -> None:
+def test_task_runner_setting(monkeypatch: pytest.MonkeyPatch) -> None:
     runner = build_task_runner(FlowSettings(task_runner="threads", max_workers=3))
     assert isinstance(runner, ThreadPoolTaskRunner) and runner._max_workers == 3
-    for kind, module in (("dask", "prefect_dask"), ("ray", "prefect_ray")):
-        if importlib.util.find_spec(module) is None:
-            with pytest.raises(ConfigError, match=f"pip install prefect-{kind}"):
-                build_task_runner(FlowSettings(task_runner=kind))  # type: ignore[arg-type]
+
+    from prefect_dask import DaskTaskRunner  # the test extra brings the cluster extra
+
+    local = build_task_runner(FlowSettings(task_runner="dask"))
+    assert isinstance(local, DaskTaskRunner) and local.address is None  # None: a local cluster on entry
+    monkeypatch.setenv("AUTOLABEL_DASK_ADDRESS", "tcp://scheduler:8786")
+    remote = build_task_runner(FlowSettings(task_runner="dask"))
+    assert isinstance(remote, DaskTaskRunner) and remote.address == "tcp://scheduler:8786"
+    monkeypatch.delenv("AUTOLABEL_DASK_ADDRESS")
+
+    # A runner whose package is missing is a ConfigError naming the install (None in sys.modules: ImportError).
+    monkeypatch.setitem(sys.modules, "prefect_dask", None)
+    for kind in ("dask", "ray") if importlib.util.find_spec("prefect_ray") is None else ("dask",):
+        with pytest.raises(ConfigError, match=f"AUTOLABEL_TASK_RUNNER={kind} needs .*pip install prefect-{kind}"):
+            build_task_runner(FlowSettings(task_runner=kind))  # type: ignore[arg-type]
 
 
 def test_only_io_errors_are_retried() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 import flows.cli
-from autolabel.data.kitti import read_calib, read_labels
+from autolabel.data.kitti import read_calib, read_labels, write_labels
 from autolabel.data.types import CATEGORIES
 from autolabel.metrics import aggregate, evaluate_track, success
 from autolabel.model.build import build_model
@@ -149,28 +150,45 @@ def test_track_with_a_checkpoint(cli, kitti_root: Path, tmp_path: Path) -> None:
     ids=["missing-checkpoint", "unknown-category", "init-without-boxes", "init-unreadable", "no-tracker"],
 )
 def test_bad_input_exits_2_naming_the_problem(
-    cli, kitti_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, extra: list[str], named: str
+    cli, kitti_layout_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, extra: list[str], named: str
 ) -> None:
     monkeypatch.chdir(tmp_path)
     (tmp_path / "empty.txt").write_text("0 -1 DontCare -1 -1 -10 0 0 1 1 -1 -1 -1 -1000 -1000 -1000 -10\n")
     (tmp_path / "broken.txt").write_text("0 1 Car 0 0\n")
-    init = kitti_root / "label_02" / "0000.txt"
+    init = kitti_layout_root / "label_02" / "0000.txt"
     if "--init" in extra:
         i = extra.index("--init") + 1
         extra[i] = str(tmp_path / ("empty.txt" if extra[i] == "EMPTY" else "broken.txt"))
     else:
         extra = [*extra, "--init", str(init)]
     code, _, err = cli(
-        "track", "--data", kitti_root, "--sequence", "0000", "--out", tmp_path / "pred", *extra
+        "track", "--data", kitti_layout_root, "--sequence", "0000", "--out", tmp_path / "pred", *extra
     )
     assert code == 2
     assert named in err
     assert not (tmp_path / "pred" / "0000.txt").exists()
 
 
-def test_eval_bad_input_exits_2(cli, kitti_root: Path, tmp_path: Path) -> None:
-    code, _, err = cli("eval", "--data", kitti_root, "--pred", tmp_path / "nowhere")
+def test_eval_bad_input_exits_2(cli, kitti_layout_root: Path, tmp_path: Path) -> None:
+    code, _, err = cli("eval", "--data", kitti_layout_root, "--pred", tmp_path / "nowhere")
     assert code == 2 and "nowhere" in err
     (tmp_path / "0000.txt").write_text("1 2 Car\n")
-    code, _, err = cli("eval", "--data", kitti_root, "--pred", tmp_path)
+    code, _, err = cli("eval", "--data", kitti_layout_root, "--pred", tmp_path)
     assert code == 2 and "0000.txt:1" in err
+
+
+def test_a_first_boxes_init_file_is_followed_to_the_last_frame_with_a_note(
+    cli, kitti_root: Path, tmp_path: Path
+) -> None:
+    """Issue 13: one box per track, no --to-end: followed to the end (not over a one-frame span), and said so."""
+    calib = read_calib(kitti_root / "calib" / "0000.txt")
+    vans = [t for t in read_labels(kitti_root / "label_02" / "0000.txt", calib) if t.category == "Van"]
+    first = tmp_path / "first.txt"
+    write_labels(first, [replace(t, frames=t.frames[:1], boxes=t.boxes[:1], scores=None) for t in vans], calib)
+    code, _, err = cli("track", "--data", kitti_root, "--sequence", "0000", "--baseline", "zero", "--init", first,
+                       "--out", tmp_path / "pred", "--no-progress", *QUIET)  # fmt: skip
+    assert code == 0, err
+    predicted = read_labels(tmp_path / "pred" / "0000.txt", calib)
+    assert [t.track_id for t in predicted] == [t.track_id for t in vans]
+    assert all(np.array_equal(t.frames, np.arange(v.frames[0], 10)) for t, v in zip(predicted, vans, strict=True))
+    assert f"{len(vans)} of {len(vans)} tracks" in err and "followed to the sequence's last frame" in err

@@ -94,6 +94,7 @@ def test_missing_data_folder_exits_2(cli, tmp_path: Path) -> None:
     assert code == 2 and "no such KITTI root" in err
 
 
+@pytest.mark.slow
 def test_torchrun_runs_the_same_command_with_two_processes(kitti_dir: Path, tmp_path: Path) -> None:
     checkpoint = tmp_path / "ddp.pt"
     command = [

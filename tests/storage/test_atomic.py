@@ -21,6 +21,7 @@ from storage.atomic import (
 )
 from storage.connection import connect
 from storage.layout import FRAME_SCHEMA, TABLES, check_name, open_store, run_unit
+from storage.lease import DEFAULT_LEASE_POLICY, write_lease
 
 
 def test_write_bytes_atomic_replaces_and_leaves_no_temporary(tmp_path: Path) -> None:
@@ -87,10 +88,13 @@ def test_remove_stale_staging_removes_only_dead_writers(tmp_path: Path) -> None:
         [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
     )
     (staging / f"{dead.stdout.strip()}-abc").mkdir(parents=True)
+    # The dead writer's lease, written on this host: its PID is gone, so it is dead at once.
+    write_lease(staging / f"{dead.stdout.strip()}-abc", DEFAULT_LEASE_POLICY, pid=int(dead.stdout))
     with staged_folder(staging) as live:
         removed = remove_stale_staging(staging)
         assert [p.name for p in removed] == [f"{dead.stdout.strip()}-abc"]
         assert live.is_dir()
+        assert sorted(p.name for p in staging.iterdir()) == [live.name, live.name + ".lease"]
 
 
 def test_open_store_creates_seeds_and_views_of_an_empty_store(tmp_path: Path) -> None:

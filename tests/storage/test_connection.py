@@ -6,12 +6,13 @@ import subprocess
 import sys
 import textwrap
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from storage.connection import ThreadCursors, connect
+from storage.connection import StoreViews, ThreadCursors, connect, folder_stamps
 from storage.frames import read_frame
 from storage.ingest import ingest_sources
 from storage.layout import Store, open_store
@@ -103,3 +104,39 @@ def test_reading_while_another_process_writes(store: Store) -> None:
         runs,
     )
     assert len(seen) >= 2, f"the reader never saw the writer in progress: {seen}"
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[:100])
+
+
+def test_views_see_a_commit_at_once_and_a_file_damaged_in_place_within_recheck_s(store: Store) -> None:
+    write_tracks(store, "d", "s", [random_track(1, [0, 1])], run_id="r0", source="auto")
+    _truncate(store.unit_dir("d", "s", "run-r0") / "boxes.parquet")
+    views = StoreViews(store, recheck_s=60.0)  # a damaged unit: the views list the healthy files
+    cursors = ThreadCursors(views.conn, views)
+    assert [p.unit.unit for p in views.report.problems] == ["run-r0"]
+    assert cursors.get().execute("SELECT count(*) FROM tracks").fetchone() == (0,)
+    write_tracks(store, "d", "s", [random_track(i, [0, 1]) for i in (1, 2)], run_id="r1", source="auto")
+    # The commit renamed a unit into the sequence folder: seen on the next get, long before recheck_s.
+    assert cursors.get().execute("SELECT count(*) FROM tracks").fetchone() == (2,)
+    views.recheck_s = 0.3
+    _truncate(store.unit_dir("d", "s", "run-r1") / "tracks.parquet")
+    # No folder changed: until recheck_s has passed, refresh() stats no file (what keeps requests cheap)...
+    assert [p.unit.unit for p in views.refresh().problems] == ["run-r0"]
+    time.sleep(0.35)
+    # ...then lists every file again and leaves the damaged unit out.
+    assert [p.unit.unit for p in views.refresh().problems] == ["run-r0", "run-r1"]
+    assert cursors.get().execute("SELECT count(*) FROM tracks").fetchone() == (0,)
+
+
+def test_folder_stamps_change_with_commits_and_not_with_reads(store: Store) -> None:
+    before = folder_stamps(store)
+    folders = {str(Path(path).relative_to(store.sequences_dir)) for path, _ in before}
+    assert {".", "dataset=d", "dataset=d/sequence=s"} <= folders  # no unit folder, no file: one stat per folder
+    assert not any("unit=" in folder for folder in folders)
+    connect(store).execute("SELECT count(*) FROM boxes").fetchone()
+    assert folder_stamps(store) == before
+    write_tracks(store, "d", "s", [random_track(1, [0, 1])], run_id="r0", source="auto")
+    sequence_folder = str(store.unit_dir("d", "s", "run-r0").parent)
+    assert dict(folder_stamps(store))[sequence_folder] != dict(before)[sequence_folder]

@@ -43,6 +43,6 @@ def test_catalog(tmp_path: Path) -> None:
     frames = list_frames(conn, "b", "s1")
     assert [(f.index, f.num_points, f.missing) for f in frames] == [(0, 5, False), (1, 0, True)]
     assert frames[1].timestamp == pytest.approx(0.1)
-    assert get_sequence(conn, "a", "s").num_points == 3
+    assert get_sequence(conn, store, "a", "s").num_points == 3
     with pytest.raises(MissingFromStore):
-        get_sequence(conn, "a", "s9")
+        get_sequence(conn, store, "a", "s9")

@@ -57,9 +57,9 @@ def store(tmp_path: Path) -> Store:
 
 
 def test_a_writer_failing_midway_leaves_nothing(
-    kitti_root: Path, tmp_path: Path, store: Store, monkeypatch: pytest.MonkeyPatch
+    kitti_layout_root: Path, tmp_path: Path, store: Store, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    root = small_kitti_root(kitti_root, tmp_path / "kitti", n_frames=4)
+    root = small_kitti_root(kitti_layout_root, tmp_path / "kitti", n_frames=4)
     real_add = FramesWriter.add
 
     def add_until_the_third(self: FramesWriter, frame: Frame, reader_dropped: int | None = 0) -> int:
@@ -83,13 +83,14 @@ def test_a_killed_ingest_leaves_no_rows_and_is_cleaned_up(store: Store) -> None:
     try:
         assert process.stdout is not None and process.stdout.readline().strip() == "midway"
         # The first sequence is completely staged by now, the second half-way.
-        staged = list(store.staging_dir.iterdir())
+        staged = [path for path in store.staging_dir.iterdir() if path.is_dir()]
         assert len(staged) == 2
+        assert all(path.with_name(path.name + ".lease").is_file() for path in staged)  # each leased
     finally:
         process.send_signal(signal.SIGKILL)
         process.wait(timeout=30)
     assert committed_units(store) == []
-    assert len(list(store.staging_dir.iterdir())) == 2  # left-overs, invisible to readers
+    assert len([p for p in store.staging_dir.iterdir() if p.is_dir()]) == 2  # left-overs, invisible to readers
     ingest_sources(
         store,
         "d",

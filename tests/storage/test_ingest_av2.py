@@ -34,7 +34,7 @@ def ingested(av2_log: Path, tmp_path_factory: pytest.TempPathFactory) -> Store:
 
 def test_the_real_log_is_stored_with_81_boxes_per_frame(ingested: Store, av2_log: Path) -> None:
     conn = connect(ingested)
-    info = get_sequence(conn, "av2", av2_log.name)
+    info = get_sequence(conn, ingested, "av2", av2_log.name)
     assert (info.num_frames, info.num_missing, info.num_points) == (2, 0, sum(POINTS_PER_SWEEP))
     assert info.channels == ("x", "y", "z", "intensity") and info.source_format == "av2"
     per_frame = "SELECT frame, count(*), count(DISTINCT track_id) FROM boxes GROUP BY frame ORDER BY frame"

@@ -73,8 +73,8 @@ def test_reingesting_adds_no_rows(ingested: Store, kitti_root: Path) -> None:
 
 
 @pytest.fixture
-def small_root(kitti_root: Path, tmp_path: Path) -> Path:
-    return small_kitti_root(kitti_root, tmp_path / "kitti")
+def small_root(kitti_layout_root: Path, tmp_path: Path) -> Path:
+    return small_kitti_root(kitti_layout_root, tmp_path / "kitti")
 
 
 @pytest.fixture

@@ -39,7 +39,7 @@ def test_the_real_ouster_recordings(store: Store, mcap_dir: Path) -> None:
         # Every raw point is either stored or counted as dropped (about 65 % have no return).
         assert s.num_points + s.dropped_zero + s.dropped_nonfinite == 2 * OUSTER_POINTS_PER_CLOUD
         assert 0.6 < s.dropped_zero / (2 * OUSTER_POINTS_PER_CLOUD) < 0.7
-        info = get_sequence(conn, "ouster", s.sequence)
+        info = get_sequence(conn, store, "ouster", s.sequence)
         assert info.source_topic == "/os1_cloud_node/points"
         assert info.channels == ("x", "y", "z", "intensity")
     reference = read_mcap_frames(mcap_dir / "ouster-os1-64-ros2.mcap")

@@ -7,7 +7,7 @@ from pathlib import Path
 import duckdb
 import pytest
 
-from storage import runs as runs_module
+from autolabel import atomic_file as atomic_file_module  # does the commit's hard link
 from storage.layout import MissingFromStore, Store, open_store
 from storage.models import (
     MODEL_SCHEMA,
@@ -90,7 +90,7 @@ def test_a_writer_killed_before_its_commit_leaves_no_model_visible(
         raise Killed
 
     path = checkpoint(store, "m")
-    monkeypatch.setattr(runs_module.os, "link", killed)
+    monkeypatch.setattr(atomic_file_module.os, "link", killed)
     with pytest.raises(Killed):
         register_model(store, "m", path, {})
     monkeypatch.undo()

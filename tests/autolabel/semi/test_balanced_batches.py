@@ -31,3 +31,19 @@ def test_batches_repeat_per_epoch_and_change_between_epochs() -> None:
 def test_bad_sizes_are_refused(labelled: int, pseudo: int, fraction: float) -> None:
     with pytest.raises(ValueError):
         BalancedBatchSampler(labelled, pseudo, 8, fraction)
+
+
+def test_ranks_share_one_draw_batch_by_batch() -> None:
+    """Two ranks take alternate batches of the single-process draw, as many each, with the same share."""
+    alone = list(BalancedBatchSampler(5, 95, 8, 0.5, seed=3))
+    ranks = [BalancedBatchSampler(5, 95, 8, 0.5, seed=3, rank=r, world_size=2) for r in range(2)]
+    for sampler in ranks:
+        sampler.set_epoch(0)
+    first, second = (list(sampler) for sampler in ranks)
+    assert len(alone) == 24 and len(first) == len(second) == len(ranks[0]) == 12
+    assert first == alone[0::2] and second == alone[1::2]
+    odd = [list(BalancedBatchSampler(5, 20, 8, 0.5, seed=3, rank=r, world_size=2)) for r in range(2)]
+    assert [len(batches) for batches in odd] == [3, 3]  # 5 batches: the last rank wraps round to the first
+    assert odd[1][-1] == odd[0][0]
+    with pytest.raises(ValueError, match="rank 2 outside a world of 2"):
+        BalancedBatchSampler(5, 20, 8, 0.5, rank=2, world_size=2)

@@ -17,10 +17,11 @@ from autolabel.search_region import SearchRegionConfig
 from autolabel.semi.config import SemimConfig, semim_preset
 from autolabel.semi.delete_cut_paste import MotionAugmentConfig
 from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset, pseudo_pair_specs
-from autolabel.semi.mixed_epoch import per_set_weights, semim_loss, train_mixed_epoch
 from autolabel.semi.mixed_training import MIXED_LOG_COLUMNS, mixed_train
+from autolabel.semi.semim_objective import SemimObjective, per_set_weights, semim_loss
 from autolabel.train.augment import AugmentConfig
 from autolabel.train.checkpoint import load_checkpoint
+from autolabel.train.engine import train_one_epoch
 from autolabel.train.pairs import PairConfig, build_pair_specs
 from tests.autolabel.semi.pseudo_scenes import labelled_and_pseudo
 
@@ -114,13 +115,14 @@ def test_the_gradient_norm_is_clipped(scenes, one_thread: None) -> None:
     optimizer = _RecordingAdam(model.parameters(), lr=1e-3)
     scaler = torch.amp.GradScaler("cpu", enabled=False)
     batches = _batches(scenes, 3)
-    stats = train_mixed_epoch(model, criterion, batches, optimizer, torch.device("cpu"), scaler, 1, False,
-                              cycle_weight=0.1, search=SEARCH, grad_clip_norm=0.5)  # fmt: skip
+    objective = SemimObjective(criterion, cycle_weight=0.1, search=SEARCH)
+    stats = train_one_epoch(model, objective, batches, optimizer, torch.device("cpu"), scaler, 1, False,
+                            grad_clip_norm=0.5)  # fmt: skip
     assert stats.steps == 3 and stats.samples == 24
     assert stats.grad_norm > 0.5  # an untrained network's gradients are larger than that ...
     assert len(optimizer.norms) == 3 and max(optimizer.norms) <= 0.5 * (1 + 1e-4)  # ... and got clipped
-    assert stats.cycle_samples == sum(len(b.cycle_start_points) for b in batches)
-    assert stats.unlabelled_samples == sum(int(b.unlabelled.sum()) for b in batches)
+    assert stats.counts["cycle_samples"] == sum(len(b.cycle_start_points) for b in batches)
+    assert stats.counts["unlabelled_samples"] == sum(int(b.unlabelled.sum()) for b in batches)
     assert np.isfinite(stats.losses["cycle"]) and stats.losses["loss"] > stats.losses["forward"]
 
 
@@ -212,3 +214,30 @@ def test_mixed_init_parent_fine_tunes_the_parent_and_refuses_another_network(sce
         mixed_train([labelled], [pseudo], other.model, train, other, tmp_path / "x.pt", parent=tmp_path / "parent.pt")
     with pytest.raises(InputError, match="needs the parent checkpoint"):
         mixed_train([labelled], [pseudo], config.model, train, config, tmp_path / "y.pt")
+
+
+@pytest.mark.slow
+def test_a_resumed_mixed_stage_ends_bit_identical_to_an_uninterrupted_one(scenes, tmp_path: Path) -> None:
+    labelled, pseudo = scenes
+    config = replace(_config(), mixed_init="scratch")
+    parent = tmp_path / "parent.pt"
+    parent.write_bytes(b"the pre-trained model")
+
+    def run(out: str, epochs: int, resume: Path | None = None):
+        train = replace(config.mixed_config(), epochs=epochs)
+        return mixed_train([labelled], [pseudo], config.model, train, config, tmp_path / out, parent=parent,
+                           resume=resume, progress=False)  # fmt: skip
+
+    straight = run("straight.pt", epochs=2)
+    half = run("half.pt", epochs=1)
+    resumed = run("resumed.pt", epochs=2, resume=half.checkpoint)
+    assert [s.epoch for s in resumed.epochs] == [2] and [row["epoch"] for row in resumed.history] == [1, 2]
+    for name in ("loss", "forward", "cycle", "grad_norm", "cycle_samples", "lr"):
+        assert [row[name] for row in resumed.history] == [row[name] for row in straight.history], name
+    assert straight.history[1]["cycle_samples"] > 0  # the cycle term took part in both epochs
+    for name, tensor in straight.model.state_dict().items():
+        torch.testing.assert_close(resumed.model.state_dict()[name], tensor, rtol=0, atol=0, msg=name)
+    meta = load_checkpoint(resumed.checkpoint).meta
+    assert meta.epoch == 2 and meta.provenance["stage"] == "semim_mixed"
+    steps = {int(state["step"]) for state in meta.optimizer_state["state"].values()}
+    assert steps == {sum(int(row["steps"]) for row in straight.history)}  # Adam went on, did not restart

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -76,9 +78,23 @@ def test_samples_are_seeded_by_seed_epoch_and_index() -> None:
     dataset.set_epoch(1)
     assert not np.array_equal(dataset[3].ref_box, first.ref_box)
     assert not np.array_equal(_dataset(AugmentConfig(), seed=5)[3].ref_box, first.ref_box)
-    batch_a = collate_pairs([first, dataset[0]], SEARCH)[0].points
-    batch_b = collate_pairs([first, dataset[0]], SEARCH)[0].points
-    torch.testing.assert_close(batch_a, batch_b)
+
+
+
+def test_collation_samples_points_by_the_samples_seeds_only() -> None:
+    """The same samples give the same batch whatever the global torch RNG did in between; the
+    same points under another sample seed are sampled differently (and again reproducibly)."""
+    dataset = _dataset(AugmentConfig())
+    samples = [dataset[3], dataset[0]]
+    torch.manual_seed(0)
+    batch_a = collate_pairs(samples, SEARCH)[0].points
+    torch.manual_seed(1)
+    batch_b = collate_pairs(samples, SEARCH)[0].points
+    torch.testing.assert_close(batch_a, batch_b, rtol=0, atol=0)
+    reseeded_samples = [replace(samples[0], seed=samples[0].seed + 1), samples[1]]
+    reseeded = collate_pairs(reseeded_samples, SEARCH)[0].points
+    assert not torch.equal(reseeded[0], batch_a[0])
+    torch.testing.assert_close(reseeded, collate_pairs(reseeded_samples, SEARCH)[0].points, rtol=0, atol=0)
 
 
 def test_worker_processes_give_the_same_batches() -> None:

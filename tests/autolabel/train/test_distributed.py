@@ -40,6 +40,7 @@ def _rank_main(rank: int, port: int, root: str) -> None:
     torch.save({"parameters": parameters, "history": list(result.history)}, Path(root) / f"result{rank}.pt")
 
 
+@pytest.mark.slow
 def test_two_gloo_processes_train_identical_parameters(tmp_path: Path) -> None:
     mp.spawn(_rank_main, args=(_free_port(), str(tmp_path)), nprocs=WORLD_SIZE, join=True)
 

@@ -12,7 +12,8 @@ from autolabel.errors import ConfigError
 from autolabel.model.build import build_criterion, build_model
 from autolabel.train.config import TrainConfig, train_preset
 from autolabel.train.engine import train_one_epoch
-from autolabel.train.trainer import autocast_dtype, cpu_has_native_bf16
+from autolabel.train.objective import SupervisedObjective
+from autolabel.train.precision import autocast_dtype, cpu_has_native_bf16
 from tests.autolabel.model.synthetic_pairs import synthetic_pair
 from tests.autolabel.train.scenes import tiny_model_config
 
@@ -31,7 +32,7 @@ def test_cpu_presets_ask_for_bf16_and_the_probe_decides() -> None:
 
 
 def test_the_probe_gates_bf16(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr("autolabel.train.trainer.cpu_has_native_bf16", lambda: False)
+    monkeypatch.setattr("autolabel.train.precision.cpu_has_native_bf16", lambda: False)
     assert autocast_dtype(train_preset("cpu"), CPU) is None
 
 
@@ -52,8 +53,9 @@ def test_a_bf16_step_trains_like_fp32() -> None:
         model, criterion = build_model(config), build_criterion(config)
         optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
         scaler = torch.amp.GradScaler("cpu", enabled=False)
+        objective = SupervisedObjective(criterion)
         stats = [
-            train_one_epoch(model, criterion, [(inputs, targets)], optimizer, CPU, scaler, epoch, False,
+            train_one_epoch(model, objective, [(inputs, targets)], optimizer, CPU, scaler, epoch, False,
                             amp_dtype=dtype)  # fmt: skip
             for epoch in range(15)
         ]

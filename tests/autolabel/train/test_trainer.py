@@ -13,15 +13,19 @@ import torch
 
 from autolabel.baselines import ZeroMotionTracker
 from autolabel.errors import InputError
-from autolabel.metrics import aggregate, evaluate_track
+from autolabel.iou import center_distance, iou_3d
+from autolabel.metrics import aggregate, evaluate_track, precision, success
 from autolabel.model.build import build_criterion, build_model
 from autolabel.model.config import model_preset
+from autolabel.network_tracker import NetworkTracker
 from autolabel.sim.config import EgoConfig, SensorConfig, SimConfig, TrafficConfig
 from autolabel.sim.simulate import simulate_sequence
+from autolabel.tracking import TrackingConfig, TrackRequest, track
 from autolabel.train.augment import AugmentConfig
 from autolabel.train.checkpoint import load_checkpoint
 from autolabel.train.config import train_preset
 from autolabel.train.engine import evaluate, evaluate_tracker, train_one_epoch
+from autolabel.train.objective import SupervisedObjective
 from autolabel.train.trainer import LOG_COLUMNS, train
 from tests.autolabel.model.synthetic_pairs import synthetic_pair
 from tests.autolabel.train.scenes import synthetic_sequence, tiny_model_config, tiny_train_config
@@ -84,7 +88,8 @@ def test_non_finite_loss_stops_the_epoch() -> None:
     optimizer = torch.optim.Adam(model.parameters())
     scaler = torch.amp.GradScaler("cpu", enabled=False)
     with pytest.raises(FloatingPointError, match="epoch 3 step 0"):
-        train_one_epoch(model, criterion, [(inputs, targets)], optimizer, torch.device("cpu"), scaler, 3, False)
+        train_one_epoch(model, SupervisedObjective(criterion), [(inputs, targets)], optimizer, torch.device("cpu"),
+                        scaler, 3, False)  # fmt: skip
 
 
 def test_evaluation_runs_the_shared_tracking_loop(sequence) -> None:
@@ -102,8 +107,19 @@ def test_evaluation_runs_the_shared_tracking_loop(sequence) -> None:
     model = build_model(tiny_model_config()).train()
     search = replace(tiny_train_config().search, n_prev=128, n_cur=128)
     network_report = evaluate(model, [sequence], search, categories=("Car",))
-    assert network_report.mean.tracks == 2 and 0 <= network_report.mean.success <= 100
+    assert network_report.mean.tracks == 2
     assert model.training  # evaluation switched to eval mode and back
+    # The reference, by hand: each Car tracked from its first box through `track`, every frame pooled.
+    cars = [t for t in sequence.tracks if t.category == "Car"]
+    requests = [TrackRequest(sequence.sequence, t.track_id, t.category, int(t.frames[0]), t.boxes[0],
+                             last_frame=int(t.frames[-1])) for t in cars]  # fmt: skip
+    predicted = track(requests, NetworkTracker(model, search), TrackingConfig())
+    model.train()
+    ious = np.concatenate([iou_3d(p.boxes, t.boxes) for p, t in zip(predicted, cars, strict=True)])
+    errors = np.concatenate([center_distance(p.boxes, t.boxes) for p, t in zip(predicted, cars, strict=True)])
+    assert network_report.mean.frames == len(ious)
+    assert network_report.mean.success == pytest.approx(success(ious))
+    assert network_report.mean.precision == pytest.approx(precision(errors))
 
 
 @pytest.fixture
@@ -132,6 +148,7 @@ def _short_simulated_sequence():
     return simulate_sequence(config, seed=0, name="overfit")
 
 
+@pytest.mark.slow
 def test_overfit_one_simulated_sequence_beats_zero_motion(tmp_path: Path, one_thread: None) -> None:
     """The issue's check: train the cpu preset for a bounded number of steps on one short
     simulated sequence; tracking that sequence must beat the zero-motion baseline clearly.
