@@ -9,7 +9,7 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from api.schemas.review import MAX_CORRECTED_BOXES, BoxIn
+from api.schemas.review import MAX_CORRECTED_BOXES, BoxIn, distinct_frames
 
 POINT_COUNT_HEADER = "X-Autolabel-Point-Count"
 
@@ -74,7 +74,4 @@ class NewTrackCreate(BaseModel):
     @field_validator("boxes")
     @classmethod
     def _frames_distinct(cls, boxes: list[BoxIn]) -> list[BoxIn]:
-        frames = [box.frame for box in boxes]
-        if len(set(frames)) != len(frames):
-            raise ValueError("each frame may have at most one box")
-        return boxes
+        return distinct_frames(boxes, "each frame may have at most one box")

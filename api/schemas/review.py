@@ -63,6 +63,14 @@ class BoxIn(BaseModel):
         return value
 
 
+def distinct_frames(boxes: list[BoxIn], message: str) -> list[BoxIn]:
+    """``boxes`` unchanged, or ValueError(message) (a 422) when two of them share a frame."""
+    frames = [box.frame for box in boxes]
+    if len(set(frames)) != len(frames):
+        raise ValueError(message)
+    return boxes
+
+
 class CorrectionCreate(BaseModel):
     """The track's boxes as a person corrected them; they replace the track's boxes.
 
@@ -101,7 +109,4 @@ class CorrectionCreate(BaseModel):
     @field_validator("boxes")
     @classmethod
     def _frames_distinct(cls, boxes: list[BoxIn]) -> list[BoxIn]:
-        frames = [box.frame for box in boxes]
-        if len(set(frames)) != len(frames):
-            raise ValueError("each frame may have at most one corrected box")
-        return boxes
+        return distinct_frames(boxes, "each frame may have at most one corrected box")

@@ -115,6 +115,11 @@ def test_a_new_track_with_an_unknown_category_or_frame_is_refused(parked_env: Ap
         "/sequences/sim:parked/tracks", json={"category": "Car", "boxes": [box]}, headers=parked_env.write
     )
     assert late.status_code == 422 and "outside the sequence's frames 0..1" in late.text
+    twice = {"frame": 0, "x": 1.0, "y": 1.0, "z": 0.0, "w": 1.0, "l": 1.0, "h": 1.0, "yaw": 0.0}
+    doubled = parked_env.client.post(
+        "/sequences/sim:parked/tracks", json={"category": "Car", "boxes": [twice, twice]}, headers=parked_env.write
+    )
+    assert doubled.status_code == 422 and "each frame may have at most one box" in doubled.text
     assert read_tracks(connect(parked_env.store), "sim", "parked") == []
 
 
