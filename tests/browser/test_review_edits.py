@@ -97,7 +97,11 @@ def test_edges_dragged_in_the_side_and_rear_views_resize_the_box_and_keep_the_op
     open_app(page, served, served.write_key)
     page.fill("#f-run", "r1")  # the first test's run r2 is lowest on side's frames now
     page.click("#filters button")
-    page.wait_for_function("() => document.querySelectorAll('#queue tbody tr').length === 6")
+    # Wait for the filtered queue itself: the unfiltered one may have six rows too.
+    page.wait_for_function(
+        "() => { const rows = [...document.querySelectorAll('#queue tbody tr')];"
+        " return rows.length === 6 && rows.every((row) => row.dataset.track.includes(':run-r1:')); }"
+    )
     open_frame(page, "sim:side", 0)
     assert page.evaluate("reviewPage.track.id") == "sim:side:run-r1:1"
     start = page.evaluate("({...reviewPage.box})")
