@@ -14,6 +14,10 @@ by the preset's factor after each third of ``--max-samples`` (the preset's 30 ep
 - the training loss terms (means over the samples since the previous budget).
 
     .venv/bin/python benchmarks/bench_learning_curve.py --preset cpu --minutes 12 --out benchmarks/out/lc/cpu
+
+``--checkpoint CKPT`` trains nothing: it scores a trained checkpoint (for example the shipped
+``autolabel/pretrained/m2track_cpu.pt``) on the same test protocol, beside ICP and zero motion, and
+writes ``checkpoint.json``: the figures the issue's target is stated in.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from autolabel.network_tracker import NetworkTracker
 from autolabel.search_region import SearchRegionConfig
 from autolabel.sim.simulate import simulate_dataset
 from autolabel.tracking import TrackingConfig
+from autolabel.train.checkpoint import load_checkpoint
 from autolabel.train.config import TrainConfig, train_preset
 from autolabel.train.dataset import PairCollator, PairDataset, collate_pairs
 from autolabel.train.engine import evaluate_tracker, train_one_epoch
@@ -189,11 +194,15 @@ def main() -> None:
     parser.add_argument("--no-ego-augment", action="store_true", help="turn the ego-motion augmentation off")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--checkpoint", type=Path, default=None, help="score this trained checkpoint; train nothing")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
 
     test_set = simulated(args.data / "test", args.test_sequences, 60, TEST_SEED)
+    if args.checkpoint is not None:
+        score_checkpoint(args, test_set)
+        return
     if args.overfit:  # the pipeline check: train and evaluate on the first frames of one test sequence
         test_set = capped_tracks(test_set[:1], 1000, args.eval_frames)
     train_set = test_set if args.overfit else simulated(args.data / "train", args.train_sequences, 80, TRAIN_SEED)
@@ -266,6 +275,28 @@ def main() -> None:
     plot(rows, icp, args.out / "curve.png", f"{args.model} {args.preset}")
     print(table(rows, icp))
     torch.save(model.state_dict(), args.out / "model.pt")
+
+
+def score_checkpoint(args: argparse.Namespace, test_set: list[LabelledSequence]) -> None:
+    """One row of the curve for a trained checkpoint: one-step errors and OPE, ICP and zero motion beside."""
+    loaded = load_checkpoint(args.checkpoint)
+    search = loaded.search_config
+    eval_set = capped_tracks(test_set, args.eval_tracks, args.eval_frames)
+    step_batches = one_step_batches(test_set, search, args.eval_pairs, seed=1)
+    single = TrackingConfig(ensemble_frames=2)
+    icp = ope(evaluate_tracker(IcpTracker(), eval_set, tracking_config=single))
+    errors = one_step_errors(loaded.model, step_batches)
+    tracking = ope(evaluate_tracker(NetworkTracker(loaded.model, search), eval_set, tracking_config=single))
+    summary = {"checkpoint": str(args.checkpoint), "model_id_sha256": loaded.meta.data.fingerprint,
+               "seeds": {"test": TEST_SEED, "one_step_subset": 1}, "icp": icp,
+               "zero_motion_centre_m": zero_motion(step_batches), "one_step": errors, "tracking": tracking,
+               "success_over_icp": tracking["success"] - icp["success"]}  # fmt: skip
+    (args.out / "checkpoint.json").write_text(json.dumps(summary, indent=2))
+    per_category = ", ".join(f"{c} {e['centre_m']:.3f}" for c, e in errors.items() if c != "all")
+    print(f"{args.checkpoint}: one-step centre {errors['all']['centre_m']:.3f} m ({per_category}), "
+          f"yaw {errors['all']['yaw_deg']:.2f} deg; Success / Precision {tracking['success']:.1f} / "
+          f"{tracking['precision']:.1f}; ICP {icp['success']:.1f} / {icp['precision']:.1f} "
+          f"(+{summary['success_over_icp']:.1f}); zero motion {summary['zero_motion_centre_m']:.3f} m")
 
 
 def zero_motion(batches: list) -> float:

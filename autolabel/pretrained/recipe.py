@@ -49,7 +49,7 @@ class PretrainRecipe:
     """
 
     train_seed: int = 20240
-    train_sequences: int = 12
+    train_sequences: int = 16
     train_frames: int = 80
     eval_seed: int = 90417
     eval_sequences: int = 2

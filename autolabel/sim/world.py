@@ -145,8 +145,8 @@ def _back_buildings(layout: StreetLayout, side: int, s_range: tuple[float, float
     for s_mid in rng.uniform(*s_range, count):
         frontage, depth = rng.uniform(10.0, 40.0), rng.uniform(10.0, 25.0)
         height = rng.uniform(6.0, 25.0)
-        span = np.linspace(s_mid - frontage / 2 - 3.0, s_mid + frontage / 2 + 3.0, 6)
-        if _inside(span, openings).any():
+        low, high = s_mid - frontage / 2 - 3.0, s_mid + frontage / 2 + 3.0
+        if any(a < high and b > low for a, b in openings):  # overlap, not samples: openings are narrower
             continue
         lateral = side * (front_line + rng.uniform(15.0, 60.0) + depth / 2)
         xy, heading = layout.road.pose_at(s_mid, lateral)

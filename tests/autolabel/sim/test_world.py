@@ -81,13 +81,6 @@ def test_the_ground_is_the_terrain_over_the_route_and_its_margin() -> None:
     assert ground[:, 1].min() <= -40.0 and ground[:, 1].max() >= 40.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: _back_buildings checks 6 sample points over a frontage of up to 46 m, so a back building "
-    "can straddle a 7 m side street (6 of 1,463 over 60 seeds). The exact overlap check changes the simulated "
-    "data that the shipped model's recorded quick set and the benchmarks rest on: it lands with the retrained "
-    "shipped model",
-)
 def test_buildings_stand_sunk_into_sloping_ground_behind_the_sidewalk_clear_of_side_streets() -> None:
     terrain = Terrain((0.014, -0.014), 0.0, np.zeros((0, 2)), np.zeros(0))  # the steepest default grade
     config = WorldConfig()
