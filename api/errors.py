@@ -21,6 +21,7 @@ from typing import Any
 
 import duckdb
 from fastapi import FastAPI, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
@@ -136,9 +137,18 @@ def install_error_handlers(app: FastAPI) -> None:
         logger.warning("%s", error)
         return _error(503, f"{error}; the rest of the store serves (autolabel store check)", {"Retry-After": "60"})
 
-    async def store_io(_: Request, error: Exception) -> JSONResponse:
+    async def store_io(request: Request, error: Exception) -> JSONResponse:
         logger.warning("store read failed: %s", error)
+        views = request.app.state.autolabel.cursors.views
+        if isinstance(error, duckdb.Error) and views is not None:  # a damaged file: later queries leave it out
+            await run_in_threadpool(views.query_failed, error)
         return _error(503, "the store changed while it was read; try again", {"Retry-After": "1"})
+
+    async def store_read(request: Request, error: Exception) -> JSONResponse:
+        # DuckDB reports a damaged page as its base Error; its subclasses (binder, catalog, ...) are bugs.
+        if type(error) is not duckdb.Error:
+            raise error
+        return await store_io(request, error)
 
     app.add_exception_handler(RequestValidationError, invalid)
     app.add_exception_handler(MissingFromStore, missing)
@@ -152,6 +162,7 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(FileNotFoundError, store_io)
     app.add_exception_handler(UnitDamaged, damaged)
     app.add_exception_handler(duckdb.InvalidInputException, store_io)  # a file damaged mid-query
+    app.add_exception_handler(duckdb.Error, store_read)  # a damaged page
     # Last, so it wraps every handler above (and any added to this list later).
     for error_type, handler in list(app.exception_handlers.items()):
         app.exception_handlers[error_type] = _without_server_paths(handler)

@@ -68,8 +68,9 @@ def create_app(settings: Settings | None = None, *, runs_backend: RunsBackend | 
     """
     settings = settings if settings is not None else Settings()
     store = open_store(settings.store_root)
-    # Leaves damaged units out, so one bad file does not stop the API.
-    views = StoreViews(store, recheck_s=settings.store_recheck_s)
+    # Leaves damaged units out, so one bad file does not stop the API; checks every unit in a
+    # thread (GET /ready says "checking" until it is done), so start-up reads no unit.
+    views = StoreViews(store, recheck_s=settings.store_recheck_s, check_in_background=True)
     if runs_backend is None and settings.prefect_api_url:
         from api.prefect_runs import PrefectRuns  # imports prefect (seconds), only when it is used
 

@@ -2,11 +2,12 @@
 
 Kinds: ``ingest`` (a 3-sequence ingest process), ``api`` (an ``autolabel serve`` app under
 uvicorn killed while a client POSTs corrections) and ``semim`` (``autolabel semim --preset tiny``
-killed once in each of its stages per chain: pre-train, pseudo-label, mixed; --kills chains, so
-that many kills per stage). After each kill the store must hold only whole units (store check,
-deep), every visible sequence, model and run record complete, and a re-run must complete with
-nothing left in staging but expired leftovers (tests/storage/fault_kills.py and
-tests/storage/semim_kills.py hold the loops; the tests run a few of each).
+killed once in each of its stages per chain: pre-train, pseudo-label, mixed; chains until each
+stage has --kills kills that landed inside it, as read from the store). After each kill the
+store must hold only whole units (store check, deep), every visible sequence, model and run
+record complete, and a re-run must complete with nothing left in staging but expired leftovers
+(tests/storage/fault_kills.py and tests/storage/semim_kills.py hold the loops; the tests run a
+few of each).
 
     .venv/bin/python benchmarks/bench_fault_kills.py [--kills 20] [--seed 13] [--kinds ingest api semim]
 """
@@ -24,7 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 WINDOWS_S = {"ingest": 0.6, "api": 1.0}
 """Kill delays are drawn from [0, window): about one uninterrupted ingest, a second of corrections.
-semim's windows are each stage's duration in one uninterrupted calibration run."""
+semim's windows start from each stage's duration in one uninterrupted calibration run and then
+follow the durations the loop observes (tests/storage/semim_kills.py StageWindows)."""
 KINDS = ("api", "ingest", "semim")
 
 
@@ -32,7 +34,7 @@ def _semim(root: Path, kills: int, seed: int) -> str:
     from prefect.settings import PREFECT_API_URL
     from prefect.testing.utilities import prefect_test_harness
 
-    from tests.storage.semim_kills import STAGES, StageKills, kill_semim_stages, make_template, stage_durations
+    from tests.storage.semim_kills import STAGES, StageWindows, kill_semim_stages, make_template, stage_durations
 
     os.environ["PREFECT_SERVER_ANALYTICS_ENABLED"] = "false"
     start = time.perf_counter()
@@ -40,22 +42,25 @@ def _semim(root: Path, kills: int, seed: int) -> str:
     with prefect_test_harness(server_startup_timeout=120):  # one Prefect server for every child
         url = str(PREFECT_API_URL.value())
         durations = stage_durations(template, root, url)
-        timings = ", ".join(f"{stage} {seconds:.1f} s" for stage, seconds in durations.items())
-        print(f"semim calibration run, stage durations: {timings}", flush=True)
-        counts = StageKills()
-        for chain in range(kills):  # one chain at a time, so a long run reports as it goes
-            one = kill_semim_stages(template, root, 1, seed + chain, durations, url)
-            for stage in STAGES:
-                counts.landed[stage].update(one.landed[stage])
-            counts.reruns_completed += one.reruns_completed
-            landed = "; ".join(f"{stage}: {next(iter(one.landed[stage]))}" for stage in STAGES)
-            print(f"  chain {chain + 1}/{kills} ({time.perf_counter() - start:.0f} s): {landed}", flush=True)
+        windows = StageWindows.calibrated(durations)
+        print(f"semim calibration run, stage durations: {_seconds(durations)}", flush=True)
+
+        def report(chain: int, landed: dict[str, str]) -> None:
+            where = "; ".join(f"{stage}: {spot}" for stage, spot in landed.items())
+            print(f"  chain {chain + 1} ({time.perf_counter() - start:.0f} s): {where}; "
+                  f"windows now {_seconds(windows.seconds)}", flush=True)  # fmt: skip
+
+        counts = kill_semim_stages(template, root, kills, seed, windows, url, on_chain=report)
     lines = []
     for stage in STAGES:
         where = ", ".join(f"{n} {landed}" for landed, n in sorted(counts.landed[stage].items()))
-        lines.append(f"{stage}: {counts.kills(stage)} kills: {where}")
-    lines.append(f"{counts.reruns_completed} re-runs completed after the mixed-stage kill, all checks passed")
+        lines.append(f"{stage}: {counts.kills(stage)} kills inside ({where})")
+    lines.append(f"{counts.reruns_completed} chains, each re-run to completion, all checks passed")
     return "; ".join(lines)
+
+
+def _seconds(by_stage: dict[str, float]) -> str:
+    return ", ".join(f"{stage} {seconds:.1f} s" for stage, seconds in by_stage.items())
 
 
 def main() -> None:

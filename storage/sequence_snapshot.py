@@ -25,7 +25,7 @@ from storage.corrections import Review, read_review
 from storage.frames import FrameIndex, load_frame_index
 from storage.layout import TABLE_FILES, MissingFromStore, Store
 from storage.tracks import _tracks_from_arrow
-from storage.unit_health import raise_if_damaged
+from storage.unit_health import raise_damaged_from, raise_if_damaged
 
 UnitKey = tuple[str, int]
 """(unit name, inode) of one committed unit folder."""
@@ -138,10 +138,16 @@ def _read_units(
     # A damaged unit answers UnitDamaged (naming it) instead of whatever its reader would raise.
     raise_if_damaged(store, dataset, sequence, [name for name, _ in key])
     frames = load_frame_index(store, dataset, sequence)
-    by_unit = {
-        unit_key: known[unit_key] if unit_key in known else tuple(_unit_tracks(store, dataset, sequence, unit_key[0]))
-        for unit_key in key
-    }
+    by_unit = {}
+    for unit_key in key:
+        try:
+            by_unit[unit_key] = (
+                known[unit_key] if unit_key in known else tuple(_unit_tracks(store, dataset, sequence, unit_key[0]))
+            )
+        except FileNotFoundError:
+            raise  # replaced while read: load_snapshot reads again
+        except (pa.ArrowException, OSError) as error:  # a damaged page: the quick check passes it
+            raise_damaged_from(store, dataset, sequence, unit_key[0], error)
     tracks = tuple(stored for unit_key in key for stored in by_unit[unit_key])
     return SequenceSnapshot(dataset, sequence, key, frames, tracks, by_unit)
 

@@ -73,9 +73,18 @@ class StoreReport:
         ]
 
 
-def check_listing(listing: UnitListing, *, deep: bool = False) -> StoreReport:
-    """Check every unit of ``listing``; units whose stamps were checked before are not read again."""
-    problems = tuple(problem for unit, stamp in listing if (problem := check_unit(unit, stamp, deep=deep)) is not None)
+def check_listing(
+    listing: UnitListing, *, deep: bool = False, deep_units: frozenset[UnitRef] = frozenset()
+) -> StoreReport:
+    """Check every unit of ``listing``; units whose stamps were checked before are not read again.
+
+    deep_units: units checked deep even when ``deep`` is False (those a query failed on).
+    """
+    problems = tuple(
+        problem
+        for unit, stamp in listing
+        if (problem := check_unit(unit, stamp, deep=deep or unit in deep_units)) is not None
+    )
     return StoreReport(listing, problems)
 
 

@@ -5,8 +5,9 @@ in it opens as Parquet with its table's columns, its row counts agree (one seque
 frames that row counts, as many boxes as its tracks say) and ``points.bin`` holds every byte
 that frames.parquet points at. Checks are cached by the unit's file stamps (name, size, mtime,
 inode of every file): a committed unit never changes, so a unit is read again only when one of
-its files was truncated, overwritten or replaced. ``deep`` also reads every row of every table
-(what ``autolabel store check`` does); the API's quick check reads footers and small columns.
+its files was truncated, overwritten or replaced. Each check opens each file once. ``deep`` reads
+every page of every table (what ``autolabel store check`` does); the quick check (the API's)
+reads the footers and the few small columns its counts need.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -103,6 +105,17 @@ def raise_if_damaged(store: Store, dataset: str, sequence: str, units: Iterable[
             raise problem.error()
 
 
+def raise_damaged_from(store: Store, dataset: str, sequence: str, unit: str, error: Exception) -> NoReturn:
+    """After reading ``unit`` failed with ``error``: its UnitDamaged when a deep check finds it damaged
+    (a damaged page passes the quick check), else ``error`` again."""
+    ref = UnitRef(dataset, sequence, unit, store.unit_dir(dataset, sequence, unit))
+    stamp = unit_stamp(ref.folder)
+    problem = check_unit(ref, stamp, deep=True) if stamp is not None else None
+    if problem is None:
+        raise error
+    raise problem.error() from error
+
+
 # Room for every unit of a 10,000-sequence store (about 20k units) and its recent changes: a
 # smaller cache than the store re-reads most footers after every commit.
 @functools.lru_cache(maxsize=1 << 16)
@@ -129,16 +142,37 @@ def _required_files(unit: UnitRef, sizes: dict[str, int]) -> list[str]:
     return required
 
 
-def _read(unit: UnitRef, name: str, columns: list[str] | None, deep: bool) -> pa.Table | pq.FileMetaData:
-    """The table (``columns``, or every column when deep), or only the footer when columns is None."""
-    path = unit.folder / name
+_SMALL_COLUMNS = {
+    TABLE_FILES["tracks"]: ["num_boxes"],
+    TABLE_FILES["sequences"]: ["num_frames"],
+    TABLE_FILES["frames"]: ["num_points", "num_channels", "points_offset"],
+}
+"""The columns the quick check reads (for the counts it compares); it reads no other page."""
+
+
+def _unreadable(unit: UnitRef, name: str, error: Exception) -> _Bad:
+    detail = str(error).replace(str(unit.folder), "").splitlines()[0][:160] if str(error) else type(error).__name__
+    return _Bad(name, f"not a readable Parquet file (truncated or overwritten?): {detail}")
+
+
+def _read_file(unit: UnitRef, name: str, schema: pa.Schema | None, deep: bool) -> tuple[int, pa.Table | None]:
+    """Open ``name`` once: its row count (from the footer) and its small columns (every column when deep).
+
+    The footer alone finds a truncated or overwritten file (its end is gone); a damaged page
+    inside an intact file is found by the deep check or by the query that reads it
+    (storage.connection). schema: the columns the file must have (None: not checked).
+    """
     try:
-        if columns is None and not deep:
-            return pq.read_metadata(path)
-        return pq.read_table(path, columns=None if deep else columns)
+        with pq.ParquetFile(unit.folder / name) as file:
+            if schema is not None:
+                missing = sorted(set(schema.names) - set(file.schema_arrow.names))
+                if missing:
+                    raise _Bad(name, f"lacks the columns {', '.join(missing)}")
+            columns = None if deep else _SMALL_COLUMNS.get(name)
+            read = file.read(columns=columns) if deep or columns else None
+            return file.metadata.num_rows, read
     except (pa.ArrowException, OSError) as error:
-        detail = str(error).replace(str(unit.folder), "").splitlines()[0][:160] if str(error) else type(error).__name__
-        raise _Bad(name, f"not a readable Parquet file (truncated or overwritten?): {detail}") from error
+        raise _unreadable(unit, name, error) from error
 
 
 def _check(unit: UnitRef, sizes: dict[str, int], deep: bool) -> None:
@@ -146,36 +180,31 @@ def _check(unit: UnitRef, sizes: dict[str, int], deep: bool) -> None:
         if name not in sizes:
             raise _Bad(name, "missing")
     rows: dict[str, int] = {}
+    small: dict[str, pa.Table] = {}
     for name, schema in _PARQUET_FILES.items():
-        if name not in sizes:
-            continue
-        footer = _read(unit, name, None, deep=False)
-        missing = sorted(set(schema.names) - set(footer.schema.to_arrow_schema().names))
-        if missing:
-            raise _Bad(name, f"lacks the columns {', '.join(missing)}")
-        rows[name] = footer.num_rows
-        if deep:
-            _read(unit, name, None, deep=True)
+        if name in sizes:
+            rows[name], read = _read_file(unit, name, schema, deep)
+            if read is not None:
+                small[name] = read
     if REVIEW_FILE in sizes:
-        _read(unit, REVIEW_FILE, None, deep=deep)
+        _read_file(unit, REVIEW_FILE, None, deep)
     if TABLE_FILES["tracks"] in rows:
-        heads = _read(unit, TABLE_FILES["tracks"], ["num_boxes"], deep=False)
-        counted = int(pc.sum(heads.column("num_boxes")).as_py() or 0)
+        counted = int(pc.sum(small[TABLE_FILES["tracks"]].column("num_boxes")).as_py() or 0)
         boxes = rows[TABLE_FILES["boxes"]]
         if counted != boxes:
             raise _Bad(TABLE_FILES["boxes"], f"holds {boxes} boxes, tracks.parquet counts {counted}")
     if TABLE_FILES["sequences"] in rows:
-        _check_frames(unit, sizes, rows)
+        _check_frames(sizes, rows, small)
 
 
-def _check_frames(unit: UnitRef, sizes: dict[str, int], rows: dict[str, int]) -> None:
+def _check_frames(sizes: dict[str, int], rows: dict[str, int], small: dict[str, pa.Table]) -> None:
     sequence_file, frames_file = TABLE_FILES["sequences"], TABLE_FILES["frames"]
     if rows[sequence_file] != 1:
         raise _Bad(sequence_file, f"holds {rows[sequence_file]} rows, not 1")
-    counted = _read(unit, sequence_file, ["num_frames"], deep=False).column(0)[0].as_py()
+    counted = small[sequence_file].column("num_frames")[0].as_py()
     if counted != rows[frames_file]:
         raise _Bad(frames_file, f"holds {rows[frames_file]} frames, sequence.parquet counts {counted}")
-    frames = _read(unit, frames_file, ["num_points", "num_channels", "points_offset"], deep=False)
+    frames = small[frames_file]
     ends = (
         frames.column("points_offset").to_numpy()
         + frames.column("num_points").to_numpy() * frames.column("num_channels").to_numpy() * _POINT_BYTES

@@ -28,8 +28,10 @@ class Ready(BaseModel):
         json_schema_extra={"examples": [{"status": "ready", "store": "ok", "prefect": "absent", "sequences": 21}]}
     )
 
-    status: Literal["ready", "degraded"] = Field(
-        description="'degraded': labels serve, but runs cannot start or some units are damaged."
+    status: Literal["ready", "degraded", "checking"] = Field(
+        description="'degraded': labels serve, but runs cannot start or some units are damaged; "
+        "'checking': labels serve while the store's files are checked (after start-up, or after a read "
+        "failed), 'damaged' lists what is found so far."
     )
     store: Literal["ok"]
     prefect: Literal["reachable", "unreachable", "absent"]

@@ -89,6 +89,13 @@ class ApiEnv:
         return {"Authorization": f"Bearer {self.write_key}"}
 
 
+def wait_until_checked(client: TestClient) -> None:
+    """Until the app's background check of the store is done (GET /ready then says ready or degraded)."""
+    views = client.app.state.autolabel.cursors.views
+    views.refresh()  # what the first request does: starts the check
+    assert views.checked.wait(timeout=60), "the store check did not finish"
+
+
 def make_env(data_root: Path, runs_backend: RunsBackend | None = None, **overrides: object) -> ApiEnv:
     """The synth store under ``data_root``, an app over it, and a read and a write key.
 
@@ -99,6 +106,7 @@ def make_env(data_root: Path, runs_backend: RunsBackend | None = None, **overrid
     store = build_store(data_root / "store")
     settings = Settings(store_root=store.root, data_roots=(data_root,), **overrides)
     client = TestClient(create_app(settings, runs_backend=runs_backend), raise_server_exceptions=False)
+    wait_until_checked(client)
     _, read_key = create_key(store, "read", "reader")
     _, write_key = create_key(store, "write", "writer")
     return ApiEnv(store, data_root.resolve(), settings, client, read_key, write_key)

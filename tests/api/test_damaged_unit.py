@@ -9,7 +9,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.main import create_app
-from tests.api.conftest import ApiEnv, make_env
+from tests.api.conftest import ApiEnv, make_env, wait_until_checked
+from tests.storage.samples import damage_pages
 
 
 def truncate(path: Path) -> None:
@@ -18,7 +19,9 @@ def truncate(path: Path) -> None:
 
 
 def started_after(env: ApiEnv) -> TestClient:
-    return TestClient(create_app(env.settings), raise_server_exceptions=False)
+    client = TestClient(create_app(env.settings), raise_server_exceptions=False)
+    wait_until_checked(client)
+    return client
 
 
 @pytest.mark.parametrize(
@@ -65,3 +68,39 @@ def test_damage_at_run_time_and_its_repair_are_seen_without_a_restart(tmp_path: 
     ready = env.client.get("/ready", headers=env.read).json()
     assert ready["status"] == "degraded" and ready["damaged"][0]["unit"] == "synth:s1:ingest"
     assert env.client.get("/sequences/synth:s2", headers=env.read).status_code == 200
+
+
+def test_a_truncated_file_and_a_damaged_page_are_both_reported(tmp_path: Path) -> None:
+    env = make_env(tmp_path)
+    truncate(env.store.unit_dir("synth", "s2", "ingest") / "frames.parquet")
+    damage_pages(env.store.unit_dir("synth", "s1", "run-r1") / "boxes.parquet")  # its footer stays whole
+    client = started_after(env)
+    ready = client.get("/ready", headers=env.read).json()
+    # The check after start-up reads footers: it finds the truncated file, not the damaged page.
+    assert [(d["unit"], d["file"]) for d in ready["damaged"]] == [("synth:s2:ingest", "frames.parquet")]
+    first = client.get("/review-queue", headers=env.read)  # reads r1's boxes: fails on the page
+    assert first.status_code == 503 and first.json()["detail"] == "the store changed while it was read; try again"
+    wait_until_checked(client)  # the failed query started a deep check of every unit
+    ready = client.get("/ready", headers=env.read).json()
+    assert ready["status"] == "degraded"
+    assert [(d["unit"], d["file"]) for d in ready["damaged"]] == [
+        ("synth:s1:run-r1", "boxes.parquet"),
+        ("synth:s2:ingest", "frames.parquet"),
+    ]
+    assert "not a readable Parquet file" in ready["damaged"][0]["problem"]
+    queue = client.get("/review-queue", headers=env.read)
+    assert queue.status_code == 200
+    assert {item["lowest_track"].split(":")[2] for item in queue.json()["items"]} == {"run-r2"}
+    answer = client.get("/sequences/synth:s1/tracks", headers=env.read)  # the route that needs the unit
+    assert answer.status_code == 503
+    assert answer.json()["detail"].startswith("unit synth:s1:run-r1 is damaged: boxes.parquet: not a readable Parquet")
+
+
+def test_ready_says_checking_while_the_store_check_runs(tmp_path: Path) -> None:
+    env = make_env(tmp_path)
+    views = env.client.app.state.autolabel.cursors.views
+    with views._lock:  # a check asked for now cannot publish its result while this is held
+        views.check_in_background()
+        assert env.client.get("/ready", headers=env.read).json()["status"] == "checking"
+    wait_until_checked(env.client)
+    assert env.client.get("/ready", headers=env.read).json()["status"] == "ready"

@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer as Ros2Writer
 
@@ -135,3 +136,15 @@ def assert_store_empty(store: Store) -> None:
     conn = connect(store)
     for table in TABLES:
         assert conn.execute(f"SELECT count(*) FROM {table}").fetchone() == (0,), table
+
+
+def damage_pages(path: Path) -> None:
+    """Overwrite the first page header of every column chunk: the footer stays whole, no page reads."""
+    meta = pq.read_metadata(path)
+    data = bytearray(path.read_bytes())
+    for group in range(meta.num_row_groups):
+        for column in range(meta.num_columns):
+            chunk = meta.row_group(group).column(column)
+            start = chunk.dictionary_page_offset if chunk.has_dictionary_page else chunk.data_page_offset
+            data[start : start + 8] = b"\xff" * 8
+    path.write_bytes(bytes(data))

@@ -9,6 +9,7 @@ import threading
 import time
 from pathlib import Path
 
+import duckdb
 import numpy as np
 import pytest
 
@@ -16,8 +17,9 @@ from storage.connection import StoreViews, ThreadCursors, connect, folder_stamps
 from storage.frames import read_frame
 from storage.ingest import ingest_sources
 from storage.layout import Store, open_store
+from storage.store_check import check_store
 from storage.tracks import write_tracks
-from tests.storage.samples import random_frame, random_track, synthetic_source
+from tests.storage.samples import damage_pages, random_frame, random_track, synthetic_source
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -140,3 +142,37 @@ def test_folder_stamps_change_with_commits_and_not_with_reads(store: Store) -> N
     write_tracks(store, "d", "s", [random_track(1, [0, 1])], run_id="r0", source="auto")
     sequence_folder = str(store.unit_dir("d", "s", "run-r0").parent)
     assert dict(folder_stamps(store))[sequence_folder] != dict(before)[sequence_folder]
+
+
+def test_connect_checks_no_unit_and_leaves_out_the_file_duckdb_cannot_read(store: Store) -> None:
+    write_tracks(store, "d", "s", [random_track(1, [0, 1])], run_id="r0", source="auto")
+    write_tracks(store, "d", "s", [random_track(i, [0, 1, 2]) for i in (1, 2)], run_id="r1", source="auto")
+    _truncate(store.unit_dir("d", "s", "run-r0") / "boxes.parquet")
+    _truncate(store.unit_dir("d", "s", "ingest") / "points.bin")  # only a check of the unit finds this
+    views = StoreViews(store)
+    # The views' creation failed on the file DuckDB named; only that unit was checked and left out.
+    assert [(p.unit.name, p.file) for p in views.report.problems] == [("d:s:run-r0", "boxes.parquet")]
+    assert views.conn.execute("SELECT unit, count(*) FROM boxes GROUP BY unit").fetchall() == [("run-r1", 6)]
+    assert views.conn.execute("SELECT count(*) FROM sequences").fetchone() == (1,)  # ingest: not read
+    # The first refresh checks every unit.
+    assert [p.unit.name for p in views.refresh().problems] == ["d:s:ingest", "d:s:run-r0"]
+    assert views.conn.execute("SELECT count(*) FROM sequences").fetchone() == (0,)
+
+
+def test_a_damaged_page_is_found_by_the_query_that_reads_it_and_left_out(store: Store) -> None:
+    write_tracks(store, "d", "s", [random_track(1, [0, 1])], run_id="r0", source="auto")
+    write_tracks(store, "d", "s", [random_track(i, [0, 1, 2]) for i in (1, 2)], run_id="r1", source="auto")
+    damage_pages(store.unit_dir("d", "s", "run-r0") / "boxes.parquet")
+    # The footer is whole: the quick check passes it, the deep one (store check) does not.
+    assert check_store(store).problems == ()
+    assert [(p.unit.name, p.file) for p in check_store(store, deep=True).problems] == [("d:s:run-r0", "boxes.parquet")]
+    views = StoreViews(store, check_in_background=True)
+    assert not views.checked.is_set() and views.refresh().problems == ()  # the first refresh starts the check
+    assert views.checked.wait(timeout=30) and views.report.problems == ()
+    with pytest.raises(duckdb.Error) as failed:
+        views.conn.execute("SELECT unit, count(*), sum(x) FROM boxes GROUP BY unit").fetchall()
+    views.query_failed(failed.value)  # DuckDB names no file: every unit is checked deep, in the background
+    assert views.checked.wait(timeout=30)
+    assert [(p.unit.name, p.file) for p in views.report.problems] == [("d:s:run-r0", "boxes.parquet")]
+    assert views.conn.execute("SELECT unit, count(*) FROM boxes GROUP BY unit").fetchall() == [("run-r1", 6)]
+    assert [p.unit.name for p in views.refresh(full=True).problems] == ["d:s:run-r0"]  # and it stays out

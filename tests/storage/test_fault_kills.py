@@ -32,9 +32,29 @@ def test_kill_9_of_each_semim_stage_leaves_nothing_partial_and_a_rerun_completes
 ) -> None:
     from prefect.settings import PREFECT_API_URL
 
-    from tests.storage.semim_kills import STAGES, kill_semim_stages, make_template
+    from tests.storage.semim_kills import STAGES, StageWindows, kill_semim_stages, make_template
 
     template = make_template(tmp_path / "template")
-    kills = kill_semim_stages(template, tmp_path, 1, 13, SEMIM_WINDOWS_S, str(PREFECT_API_URL.value()))
+    windows = StageWindows(dict(SEMIM_WINDOWS_S))
+    kills = kill_semim_stages(template, tmp_path, 1, 13, windows, str(PREFECT_API_URL.value()), max_chains=1)
     assert [(kills.kills(stage), kills.missed(stage)) for stage in STAGES] == [(1, 0)] * 3
     assert kills.reruns_completed == 1
+
+
+def test_adaptive_kill_windows_follow_the_shortest_recent_stage_duration() -> None:
+    import random
+
+    from tests.storage.semim_kills import StageWindows
+
+    windows = StageWindows.calibrated({"pretrain": 10.0, "pseudo": 4.0, "mixed": 8.0})
+    assert windows.seconds == pytest.approx({"pretrain": 9.0, "pseudo": 3.6, "mixed": 7.2})  # 0.9 x each
+    windows.observe("pretrain", 5.0)  # the machine got faster: the window shrinks at once
+    assert windows.seconds["pretrain"] == pytest.approx(4.5)
+    for seconds in (6.0, 7.0, 8.0, 9.0):  # ...and grows back once the short run is no longer recent
+        windows.observe("pretrain", seconds)
+    assert windows.seconds["pretrain"] == pytest.approx(5.4)
+    rng = random.Random(13)
+    assert all(0 <= windows.draw("pseudo", rng) < 3.6 for _ in range(100))
+    fixed = StageWindows({"pretrain": 1.0, "pseudo": 0.5, "mixed": 1.0})
+    fixed.observe("pretrain", 0.1)
+    assert fixed.seconds["pretrain"] == 1.0

@@ -63,6 +63,10 @@ def test_one_damaged_file_takes_down_only_its_unit(
     assert problem in report.problems[0].problem and str(store.root) not in report.problems[0].problem
     assert len(report.healthy) == 2  # of a/ingest, b/ingest, b/run-r1
     conn = connect(store)  # creating the views must not fail, and they must read the rest
+    if file == "points.bin":  # no view reads it, so connect() checks nothing: the first refresh does
+        views = StoreViews(store)
+        views.refresh()
+        conn = views.conn
     expected_sequences = [("b", 4)] if (sequence, unit) == ("a", "ingest") else [("a", 4), ("b", 4)]
     assert conn.execute("SELECT sequence, num_frames FROM sequences ORDER BY sequence").fetchall() == expected_sequences
     units = conn.execute("SELECT DISTINCT sequence, unit FROM boxes ORDER BY ALL").fetchall()
