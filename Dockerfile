@@ -35,6 +35,7 @@ COPY autolabel ./autolabel
 COPY storage ./storage
 COPY flows ./flows
 COPY api ./api
+COPY cli ./cli
 RUN pip install --no-deps .
 # The deployments `prefect deploy --all` registers from the worker (their entry points: flows/).
 COPY prefect.yaml ./

@@ -17,7 +17,7 @@ count, i.e. they are the curves of all frames pooled.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -148,6 +148,19 @@ def evaluate_predicted_track(gt: Track, pred: Track | None, sequence: str = "") 
         gt.boxes, aligned, track_id=gt.track_id, category=gt.category, frames=gt.frames, sequence=sequence
     )
 
+
+
+def evaluate_sequence(
+    sequence: str, truth: Iterable[Track], predicted: Iterable[Track], categories: Collection[str]
+) -> list[TrackEvaluation]:
+    """Each non-empty ground-truth track of ``categories`` scored against the predicted track with
+    its track id; a ground-truth track without one counts as failed on every frame."""
+    by_id = {t.track_id: t for t in predicted}
+    return [
+        evaluate_predicted_track(gt, by_id.get(gt.track_id), sequence)
+        for gt in truth
+        if gt.category in categories and len(gt)
+    ]
 
 @dataclass(frozen=True)
 class GroupScore:

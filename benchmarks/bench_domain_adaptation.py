@@ -59,8 +59,8 @@ def main() -> None:
     if not (KITTI / "velodyne" / SEQUENCE).is_dir():
         raise SystemExit(f"real KITTI sweeps not found at {KITTI}")
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    from cli.json_config import read_json_object
     from flows.auto_label_kitti import auto_label_kitti  # Prefect loads in seconds
-    from flows.cli.json_config import read_json_object
 
     shutil.rmtree(args.out / "store", ignore_errors=True)
     store = open_store(args.out / "store")

@@ -3,7 +3,7 @@
 Bad input (autolabel.errors.InputError, ConfigError) ends the command with exit code 2 and
 a one-line message naming the file and line; the group does it, so every command gets it,
 also under typer's CliRunner. Nothing else is caught: real bugs keep their traceback. Prefect
-prints nothing of its own unless ``autolabel --verbose`` (flows.cli.prefect_output).
+prints nothing of its own unless ``autolabel --verbose`` (cli.prefect_output).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import typer
 from typer.core import TyperGroup
 
 from autolabel.errors import ConfigError, InputError
-from flows.cli.prefect_output import prefect_output
+from cli.prefect_output import prefect_output
 
 
 class BadInputExitsTwo(TyperGroup):
@@ -37,7 +37,7 @@ def _global_options(
 
 def build_app() -> typer.Typer:
     """The CLI with every command group registered (imports happen here, not at import time)."""
-    from flows.cli import (
+    from cli import (
         demo_command,
         export_command,
         ingest_command,
@@ -75,9 +75,6 @@ def build_app() -> typer.Typer:
     return app
 
 
-app = build_app()
-
-
 def main() -> None:
     """Console-script entry point."""
-    app()
+    build_app()()

@@ -2,7 +2,7 @@
 `autolabel inspect-mcap` (what the MCAP reader finds in a recording).
 
 Bad input (autolabel.errors.InputError) prints ``error: FILE[:LINE]: reason`` on stderr and exits 2,
-here as well as through ``flows.cli.main``, so the exit code does not depend on how the app is run.
+here as well as through ``cli.main``, so the exit code does not depend on how the app is run.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ from pathlib import Path
 import typer
 
 from autolabel.errors import InputError
-from flows.cli.store_root import StoreRootOption
+from cli.store_root import StoreRootOption
 from storage.ingest import ingest_kitti, ingest_mcap
 from storage.ingest_av2 import ingest_av2
 from storage.layout import DEFAULT_STORE_ROOT, open_store
@@ -68,7 +68,7 @@ def ingest(
                 store, src, dataset, sequence=name, topic=topic, replace=replace, progress=progress
             )
     except InputError as error:
-        # Exit 2 here as well as in flows.cli.main, so the code holds however the app is invoked.
+        # Exit 2 here as well as in cli.main, so the code holds however the app is invoked.
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(code=2) from error
     typer.echo(summary.describe())

@@ -2,12 +2,12 @@
 
     autolabel pretrain --out autolabel/pretrained/m2track_cpu.pt [--steps 2700] [--threads 1]
 
-Simulates the fixed training set (12 sequences x 80 sweeps of Car, Van, Pedestrian and Cyclist
+Simulates the fixed training set (16 sequences x 80 sweeps of Car, Van, Pedestrian and Cyclist
 traffic, seed 20240), trains the cpu preset for --steps optimiser steps with the trainer of
 `autolabel train`, scores it on the fixed held-out set (2 x 40 sweeps, seed 90417: OPE Success /
 Precision and the median one-step centre error) and writes one checkpoint of about 2 MB with
 weights, configs, data fingerprints, metrics and this recipe (autolabel.pretrained.recipe). The
-default budget (2700 steps) ran 47 minutes on one thread of a busy 2-core CPU. The flows register the
+default budget (2700 steps) runs 45-70 minutes on one thread of a 2-core CPU. The flows register the
 file at the default --out on first use (flows.pretrained); commit it when it is rebuilt.
 """
 

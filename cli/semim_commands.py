@@ -3,7 +3,8 @@
     autolabel semim --labeled DATASET --unlabeled DATASET --preset cpu [--pretrained MODEL_ID | --pretrain]
     autolabel auto-label --dataset NAME [--model MODEL_ID | --checkpoint CKPT] [--keyframes K]
     autolabel auto-label --data KITTI_ROOT --sequence SEQ --init LABEL_FILE --out PRED_DIR
-                         [--adapt [--pretrain]] [--keyframes K] [--to-end] [--model MODEL_ID | --checkpoint CKPT]
+                         [--adapt [--pretrain] [--no-select]] [--keyframes K] [--to-end]
+                         [--model MODEL_ID | --checkpoint CKPT]
 
 Each command runs the same flow a deployment runs (flows.semim.semim, flows.auto_label.auto_label,
 flows.auto_label_kitti.auto_label_kitti), in this process: without PREFECT_API_URL Prefect starts
@@ -13,7 +14,10 @@ its temporary local server, nothing is set up by hand. Datasets are datasets of 
 from its first) and its last box are kept as they are and every frame between is filled (a file
 holding only keyframes: --keyframes 1). --adapt first adapts a model to the sequence with SEMIM
 in offline mode (its unlabelled set: the sequence with only the first box of each init track;
-its labelled set: --labeled, or a simulated dataset generated for it), starting from --model.
+its labelled set: --labeled, or a simulated dataset generated for it), starting from --model;
+the starting model labels the sequence too and the adapted model's labels are kept only when
+they score better on the sequence alone (--no-select: always the adapted model's); one line
+says which model labelled the data and why.
 Without --model / --checkpoint (semim: --pretrained) the shipped model is used, registered in
 the store on first use (flows.pretrained); --pretrain pre-trains on the labelled set instead.
 """
@@ -27,8 +31,8 @@ from typing import Annotated, Any
 import typer
 
 from autolabel.errors import InputError
-from flows.cli.json_config import read_json_object
-from flows.cli.store_root import StoreRootOption
+from cli.json_config import read_json_object
+from cli.store_root import StoreRootOption
 from storage.layout import DEFAULT_STORE_ROOT
 from storage.runs import RunConflict
 
@@ -135,6 +139,11 @@ def auto_label_command(
         typer.Option("--labeller", help="offline: registration passes with the model's motion prior, fused and "
                      "smoothed; registration: the same with no model; online: the model frame by frame."),
     ] = LabellerOption.offline,
+    select: Annotated[
+        bool,
+        typer.Option("--select/--no-select", help="--adapt: label with the starting model too and keep the adapted "
+                     "model's labels only when they score better on the sequence alone (label-free)."),
+    ] = True,
     store: StoreRootOption = DEFAULT_STORE_ROOT,
     run_id: RunIdOption = None,
 ) -> None:
@@ -157,10 +166,13 @@ def auto_label_command(
             result = auto_label_kitti(
                 str(data), sequence, str(init), str(out), adapt, keyframes, to_end, model,
                 None if checkpoint is None else str(checkpoint), labeled, preset.value, read_overrides(config),
-                sim_sequences, sim_frames, seed, pretrain, labeller.value, run_id=run_id, store_root=str(store),
+                sim_sequences, sim_frames, seed, pretrain, labeller.value, select, run_id=run_id,
+                store_root=str(store),
             )  # fmt: skip
             typer.echo(f"{result.path}: labels of run {result.label_run_id} (model {result.model_id}), "
                        f"dataset {result.dataset}")  # fmt: skip
+            if result.selection is not None:
+                typer.echo(result.selection)
             typer.echo(_metrics_line(result.metrics))
     except RunConflict as error:
         raise InputError(None, str(error)) from error

@@ -5,9 +5,10 @@
     autolabel keys list
     autolabel keys revoke KEY_ID
 
-The app is named by the string "api.main:create_app" (uvicorn's factory mode), so flows never
-imports api. The API reads its settings from ``AUTOLABEL_*`` environment variables; every command
-here reads the store root as flows.cli.store_root says, and serve hands it to the API.
+The command line sits above both flows and api (the import-linter layers), so serve imports the
+app factory itself (uvicorn's factory mode: the app is built in the serving process). The API
+reads its settings from ``AUTOLABEL_*`` environment variables; every command here reads the
+store root as cli.store_root says, and serve hands it to the API.
 """
 
 from __future__ import annotations
@@ -17,11 +18,9 @@ from enum import StrEnum
 
 import typer
 
-from flows.cli.store_root import STORE_ROOT_VARIABLE, StoreRootOption
+from cli.store_root import STORE_ROOT_VARIABLE, StoreRootOption
 from storage.api_keys import create_key, list_keys, revoke_key
 from storage.layout import DEFAULT_STORE_ROOT, open_store
-
-APP_FACTORY = "api.main:create_app"
 
 
 class KeyScope(StrEnum):
@@ -36,12 +35,14 @@ def serve(
     log_level: str = typer.Option("info", "--log-level", help="uvicorn log level."),
 ) -> None:
     """Serve the HTTP API (FastAPI under uvicorn) until interrupted."""
-    import uvicorn  # only this command needs it
+    import uvicorn  # only this command needs it (and the API's imports)
+
+    from api.main import create_app
 
     # The app reads its settings from the environment: hand it the root this command resolved.
     os.environ[STORE_ROOT_VARIABLE] = str(store_root)
     # One process: the rate limiter and the snapshot caches live in it.
-    uvicorn.run(APP_FACTORY, factory=True, host=host, port=port, log_level=log_level, workers=1)
+    uvicorn.run(create_app, factory=True, host=host, port=port, log_level=log_level, workers=1)
 
 
 def create(

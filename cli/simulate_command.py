@@ -22,7 +22,7 @@ from autolabel.data.types import CATEGORIES
 from autolabel.errors import ConfigError, InputError
 from autolabel.sim.config import SimConfig
 from autolabel.sim.simulate import simulate_dataset
-from flows.cli.json_config import read_json_object
+from cli.json_config import read_json_object
 
 
 def register(app: typer.Typer) -> None:

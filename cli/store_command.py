@@ -2,6 +2,7 @@
 
     autolabel store check [--store ./data/store]               exit 0: every unit whole; 1: damaged
     autolabel store check --quarantine                          move damaged units to ROOT/_quarantine/
+    autolabel store compact [--store ./data/store] [--full]    write the store's index (storage.store_index)
 
 Every unit's files are read whole (every row of every table, the points file's length), so this
 finds what the API's quick check (footers, counts) finds and more. Each damaged unit is one line,
@@ -13,10 +14,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import duckdb
 import typer
 
 from storage.layout import DEFAULT_STORE_ROOT, open_store
 from storage.store_check import check_store, quarantine
+from storage.store_compaction import compact as compact_index
+from storage.store_index import index_generations, load_index
 
 
 def check(
@@ -46,8 +50,36 @@ def check(
     raise typer.Exit(code=1)
 
 
+def compact(
+    store_root: Path = typer.Option(
+        DEFAULT_STORE_ROOT, "--store", envvar="AUTOLABEL_STORE_ROOT", help="Store root folder."
+    ),
+    full: bool = typer.Option(False, "--full", help="Rebuild from every unit, each checked, not only what changed."),
+) -> None:
+    """Write the store's compacted index (storage.store_index) unless it is current; safe to repeat."""
+    if not store_root.is_dir():
+        typer.echo(f"error: {store_root}: no store here (not a folder)", err=True)
+        raise typer.Exit(code=2)
+    store = open_store(store_root)
+    damaged_index = load_index(store) is None and bool(index_generations(store))
+    try:
+        index, written = compact_index(store, full=full)
+    except (OSError, duckdb.Error) as error:  # a unit that vanished or broke mid-read: nothing was written
+        typer.echo(f"error: {store_root}: the index could not be written: {str(error).splitlines()[0]}", err=True)
+        raise typer.Exit(code=2) from None
+    if damaged_index:
+        typer.echo("the newest index could not be read and was replaced", err=True)
+    indexed = sum(1 for _, whole, _ in index.covered.values() if whole)
+    damaged = sum(1 for *_, damaged in index.covered.values() if damaged)
+    state = "written" if written else "already current"
+    typer.echo(f"index {index.generation} {state}: {indexed} sequences indexed, {damaged} with damaged units left out")
+
+
 def register(app: typer.Typer) -> None:
-    """Add the ``store`` group (``store check``) to ``app``."""
-    group = typer.Typer(help="Check the store for damaged units and move them aside.", no_args_is_help=True)
+    """Add the ``store`` group (``store check``, ``store compact``) to ``app``."""
+    group = typer.Typer(
+        help="Check the store for damaged units and move them aside; compact its index.", no_args_is_help=True
+    )
     group.command("check")(check)
+    group.command("compact")(compact)
     app.add_typer(group, name="store")

@@ -25,8 +25,7 @@ from autolabel.baselines import IcpTracker, ZeroMotionTracker
 from autolabel.data.kitti import KittiFrames, read_calib, read_labels, write_labels
 from autolabel.data.types import CATEGORIES, Sequence, Track
 from autolabel.errors import InputError
-from autolabel.metrics import aggregate, evaluate_predicted_track, format_table, plot_curves, report_to_dict
-from autolabel.network_tracker import NetworkTracker
+from autolabel.metrics import aggregate, evaluate_sequence, format_table, plot_curves, report_to_dict
 from autolabel.tracking import Tracker, TrackingConfig, TrackRequest, request_from_first_box, track
 
 DEFAULT_THREADS = 2
@@ -37,18 +36,6 @@ CATEGORY_CHOICES = (*CATEGORIES, "all")
 class Baseline(StrEnum):
     zero = "zero"
     icp = "icp"
-
-
-def load_tracker_checkpoint(path: Path, device: str) -> NetworkTracker:
-    """The network saved at ``path`` with the search region it was trained on, ready on ``device``.
-
-    InputError when the file is missing or is not an autolabel tracker checkpoint.
-    """
-    # Imported here: the training package is heavy and only this path needs it.
-    from autolabel.train.checkpoint import load_checkpoint
-
-    loaded = load_checkpoint(path, device)
-    return NetworkTracker(loaded.model, loaded.search_config, device)
 
 
 def _category_filter(category: str) -> tuple[str, ...]:
@@ -89,7 +76,10 @@ def _make_tracker(checkpoint: Path | None, baseline: Baseline | None, device: st
         return ZeroMotionTracker()
     if baseline is Baseline.icp:
         return IcpTracker()
-    return load_tracker_checkpoint(checkpoint, device)
+    # Imported here: the training package is heavy and only this path needs it.
+    from autolabel.train.checkpoint import load_tracker
+
+    return load_tracker(checkpoint, device)
 
 
 def track_command(
@@ -144,16 +134,16 @@ def track_command(
 def _evaluate_sequence(data: Path, pred_dir: Path, sequence: str, categories: tuple[str, ...]) -> list:
     label_path, calib_path = _kitti_paths(data, sequence)
     calib = read_calib(calib_path)
-    truth = [t for t in read_labels(label_path, calib) if t.category in categories]
+    truth = read_labels(label_path, calib)
     pred_path = pred_dir / f"{sequence}.txt"
-    predicted: dict[int, Track] = {}
+    predicted: list[Track] = []
     if pred_path.is_file():
-        predicted = {t.track_id: t for t in read_labels(pred_path, calib)}
+        predicted = read_labels(pred_path, calib)
     else:
         typer.echo(
             f"warning: {pred_path} does not exist; every track of {sequence} counts as failed", err=True
         )
-    return [evaluate_predicted_track(gt, predicted.get(gt.track_id), sequence) for gt in truth]
+    return evaluate_sequence(sequence, truth, predicted, categories)
 
 
 def eval_command(

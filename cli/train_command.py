@@ -10,7 +10,7 @@ checkpoint (and OUT.csv, one row per epoch) is what `autolabel track --checkpoin
 Data-parallel: the same command runs unchanged under torchrun, one process per GPU (or CPU
 process with gloo); only rank 0 logs and writes:
 
-    torchrun --nproc_per_node 2 -m flows.cli.train_command --data ROOT --category Car --out model.pt
+    torchrun --nproc_per_node 2 -m cli.train_command --data ROOT --category Car --out model.pt
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def train_command(
         validation = read_kitti_root(val_data, val_sequences) if val_data is not None else None
         result = train(training, categories, model_config, train_config, out, resume, validation, progress)
     except (InputError, ConfigError) as error:
-        # Exit 2 here as well as in flows.cli.main, so the code holds however the app is invoked.
+        # Exit 2 here as well as in cli.main, so the code holds however the app is invoked.
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(code=2) from error
     if int(os.environ.get("RANK", "0")) == 0:
@@ -132,7 +132,7 @@ def register(app: typer.Typer) -> None:
 
 
 def main() -> None:
-    """``python -m flows.cli.train_command`` (and torchrun -m): the train command on its own."""
+    """``python -m cli.train_command`` (and torchrun -m): the train command on its own."""
     app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
     register(app)
     app()

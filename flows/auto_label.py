@@ -24,6 +24,7 @@ from pathlib import Path
 from prefect import flow
 
 from autolabel.errors import InputError
+from autolabel.refine.sequence_labeller import LABELLERS, Labeller
 from flows.fan_out import map_sequences
 from flows.pretrained import default_model
 from flows.run_records import begin_run
@@ -37,7 +38,8 @@ from flows.tasks_store import (
     store_tracks,
     summarize_statistics,
 )
-from flows.tasks_track import LABELLERS, Labeller, auto_label_sequence
+from flows.tasks_track import auto_label_sequence
+from storage.sequence_id import parse_sequence_id
 
 
 @dataclass(frozen=True)
@@ -58,9 +60,10 @@ def resolve_target(
     if sequence_id is not None:
         if dataset is not None or sequences:
             raise InputError(None, "give either sequence_id or dataset (and sequences), not both")
-        name, _, sequence = sequence_id.partition(":")
-        if not name or not sequence:
-            raise InputError(None, f"sequence_id {sequence_id!r} is not DATASET:SEQUENCE")
+        try:
+            name, sequence = parse_sequence_id(sequence_id)
+        except ValueError as error:
+            raise InputError(None, str(error)) from None
         return name, [sequence]
     if dataset is None:
         raise InputError(None, "name the data to label: dataset (and optionally sequences) or sequence_id")

@@ -14,7 +14,13 @@
    first box of each init track, followed to the sequence's end) and ``labelled`` (a stored
    dataset) or a simulated dataset as the labelled set, starting from model ``model_id`` (by
    default the shipped model; ``pretrain``: pre-trained on the labelled set); its final model
-   then labels the sequence as in 2.
+   then labels the sequence as in 2. With ``select`` (the default) the starting model labels it
+   too, both labellings are scored from the sequence alone (flows.tasks_select: forward/backward
+   agreement, registration fit, box occupancy) and the adapted model's labels are kept only when
+   they score more than the margin higher: adaptation must not make the labels worse. The run
+   records both scores and the choice (``selected_adapted``); ``selection`` says which and why.
+   With ``keyframes`` there is no selection: the keyframe fills are model-free and keep no
+   forward/backward agreement to score.
 4. The labels are written to OUT/SEQ.txt (label_02 lines with a score column, atomically).
 """
 
@@ -24,20 +30,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from prefect import flow, task
+from prefect import flow, get_run_logger, task
 
 from autolabel.data.kitti import read_calib, read_labels, write_labels
 from autolabel.data.types import CATEGORIES
 from autolabel.errors import InputError
+from autolabel.refine.model_selection import SelectionConfig, selection_from_metrics, selection_metrics
+from autolabel.refine.sequence_labeller import Labeller
+from autolabel.semi.config import SemimPreset
 from autolabel.sim.simulate import simulate_dataset
 from flows.auto_label import auto_label
 from flows.io_retries import IO_RETRIES
 from flows.pretrained import default_model
 from flows.run_records import begin_run, child_run_id
-from flows.semim import semim
-from flows.tasks_store import read_init_tracks, run_metrics
-from flows.tasks_track import Labeller
-from flows.tasks_train import Preset
+from flows.semim import semim, semim_step_run_ids
+from flows.tasks_select import Candidate, chosen, score_label_runs, selection_line
+from flows.tasks_store import read_init_tracks, run_metrics, store_metrics
 from storage.ingest import ingest_kitti, kitti_fingerprint
 from storage.layout import Store
 from storage.tracks import write_tracks
@@ -59,6 +67,8 @@ class KittiLabels:
     model_id: str | None
     path: Path
     metrics: dict[str, float]
+    selection: str | None = None
+    """With ``adapt``: which model labelled the data and why (flows.tasks_select.selection_line)."""
 
 
 def kitti_dataset_name(root: Path, sequence: str) -> str:
@@ -120,13 +130,14 @@ def auto_label_kitti(
     model_id: str | None = None,
     checkpoint: str | None = None,
     labelled: str | None = None,
-    preset: Preset = "cpu",
+    preset: SemimPreset = "cpu",
     config: dict[str, Any] | None = None,
     sim_sequences: int = 3,
     sim_frames: int = 60,
     seed: int = 0,
     pretrain: bool = False,
     labeller: Labeller = "offline",
+    select: bool = True,
     run_id: str | None = None,
     store_root: str | None = None,
 ) -> KittiLabels:
@@ -150,9 +161,13 @@ def auto_label_kitti(
     store_root = str(run.store.root)
     dataset = kitti_dataset_name(root, sequence)
     init_run, semim_run = child_run_id(run.run_id, "init"), child_run_id(run.run_id, "semim")
-    # semim's steps are named after its run id (flows.semim): its final model and labelling run.
-    label_run = child_run_id(semim_run, "label") if adapt else child_run_id(run.run_id, "label")
-    final_model = child_run_id(semim_run, "mixed") if adapt else model_id
+    semim_steps = semim_step_run_ids(semim_run)  # its models and its labelling run, by step
+    label_run = semim_steps["label"] if adapt else child_run_id(run.run_id, "label")
+    final_model = semim_steps["mixed"] if adapt else model_id
+    # --adapt: the model it started from labels the sequence too (the offline labeller's tracks are scored).
+    selecting = adapt and select and keyframes is None
+    adapted = Candidate(semim_steps["mixed"], semim_steps["label"])
+    starting = Candidate(model_id or semim_steps["pretrain"], child_run_id(run.run_id, "start-label"))
     if not run.completed:
         with run.recording():
             ingest_kitti_sequence(run.store, root, sequence, dataset)
@@ -171,10 +186,23 @@ def auto_label_kitti(
                       unlabelled_sequences=[sequence], init_run_id=init_run, to_end=True,
                       pretrained_model=model_id, keyframes=keyframes, label_to_end=to_end,
                       run_id=semim_run, store_root=store_root)  # fmt: skip
+                if selecting:
+                    auto_label(dataset, model_id=starting.model_id, sequences=[sequence], keyframes=keyframes,
+                               to_end=to_end, init_run_id=init_run, run_id=starting.label_run_id,
+                               store_root=store_root)  # fmt: skip
+                    choice = score_label_runs(run.store, dataset, sequence, starting, adapted, SelectionConfig())
+                    store_metrics(run.store, run.run_id, "selection", selection_metrics(choice))
+                    label_run = chosen(choice, starting, adapted).label_run_id
             else:
                 auto_label(dataset, model_id=model_id, checkpoint=checkpoint, sequences=[sequence],
                            keyframes=keyframes, to_end=to_end, init_run_id=init_run, labeller=labeller,
                            run_id=label_run, store_root=store_root)  # fmt: skip
             export_labels(run.store, dataset, sequence, label_run, root / "calib" / f"{sequence}.txt", Path(out))
+    line = None
+    if adapt:  # from the run record, so a completed run answers the same
+        selection = selection_from_metrics(run_metrics(run.store, run.run_id))
+        kept = chosen(selection, starting, adapted)
+        label_run, final_model, line = kept.label_run_id, kept.model_id, selection_line(selection, starting, adapted)
+        get_run_logger().info(line)
     metrics = run_metrics(run.store, label_run)
-    return KittiLabels(run.run_id, dataset, label_run, final_model, Path(out) / f"{sequence}.txt", metrics)
+    return KittiLabels(run.run_id, dataset, label_run, final_model, Path(out) / f"{sequence}.txt", metrics, line)

@@ -21,6 +21,7 @@ from prefect import flow
 
 from autolabel.config import config_to_dict
 from autolabel.errors import InputError
+from autolabel.semi.config import SemimPreset, semim_config
 from flows.auto_label import auto_label
 from flows.fan_out import map_sequences
 from flows.run_records import begin_run, child_run_id
@@ -38,7 +39,7 @@ from flows.tasks_store import (
     store_tracks,
     summarize_statistics,
 )
-from flows.tasks_train import Preset, mixed_train_model, pretrain_model, pseudo_label_sequence, semim_config
+from flows.tasks_train import mixed_train_model, pretrain_model, pseudo_label_sequence
 from storage.models import ModelRecord, model_checkpoint_path
 
 
@@ -72,7 +73,7 @@ def _own_model(model: ModelRecord, run_id: str) -> ModelRecord:
 @flow(name="pretrain")
 def pretrain(
     labelled: str,
-    preset: Preset = "cpu",
+    preset: SemimPreset = "cpu",
     config: dict[str, Any] | None = None,
     sequences: list[str] | None = None,
     model_id: str | None = None,
@@ -105,7 +106,7 @@ def pretrain(
 def pseudo_label(
     unlabelled: str,
     model_id: str,
-    preset: Preset = "cpu",
+    preset: SemimPreset = "cpu",
     config: dict[str, Any] | None = None,
     sequences: list[str] | None = None,
     init_run_id: str | None = None,
@@ -114,7 +115,8 @@ def pseudo_label(
     run_id: str | None = None,
     store_root: str | None = None,
 ) -> PseudoLabels:
-    """Follow every first box of dataset ``unlabelled`` with model ``model_id``: pseudo labels.
+    """Follow every first box of dataset ``unlabelled`` by the config's ``pseudo_labeller``
+    (default: the offline labeller with model ``model_id`` as its motion prior): pseudo labels.
 
     One task per sequence through the task runner (AUTOLABEL_TASK_RUNNER); each sequence's
     tracks are committed as soon as its task ends, so a re-run only labels the rest.
@@ -143,7 +145,8 @@ def pseudo_label(
                                  f"{unlabelled} ({', '.join(names)})")  # fmt: skip
             metrics = store_metrics(run.store, run.run_id, "pseudo_label", summarize_statistics(statistics), round)
             rows = [vars(s) for s in statistics]
-            publish_report("pseudo_label", run.run_id, f"Pseudo labels of {unlabelled} by {model_id}", metrics, rows)
+            title = f"Pseudo labels of {unlabelled} by {model_id} ({semim.pseudo_labeller} labeller)"
+            publish_report("pseudo_label", run.run_id, title, metrics, rows)
     return PseudoLabels(run.run_id, model_id, summarize_statistics(run_statistics(run.store, run.run_id)))
 
 
@@ -153,7 +156,7 @@ def mixed_train(
     unlabelled: str,
     pseudo_run_id: str,
     parent_model: str,
-    preset: Preset = "cpu",
+    preset: SemimPreset = "cpu",
     config: dict[str, Any] | None = None,
     labelled_sequences: list[str] | None = None,
     unlabelled_sequences: list[str] | None = None,
@@ -189,11 +192,17 @@ def _prefixed(prefix: str, metrics: dict[str, float], names: tuple[str, ...]) ->
     return {f"{prefix}_{name}": metrics[name] for name in names if name in metrics}
 
 
+def semim_step_run_ids(run_id: str) -> dict[str, str]:
+    """The run ids of semim run ``run_id``'s subflows by step ("pretrain", "pseudo", "mixed" and, in
+    mode "offline", "label"); also the ids of the models "pretrain" and "mixed" register."""
+    return {step: child_run_id(run_id, step) for step in ("pretrain", "pseudo", "mixed", "label")}
+
+
 @flow(name="semim")
 def semim(
     labelled: str,
     unlabelled: str,
-    preset: Preset = "cpu",
+    preset: SemimPreset = "cpu",
     config: dict[str, Any] | None = None,
     labelled_sequences: list[str] | None = None,
     unlabelled_sequences: list[str] | None = None,
@@ -211,7 +220,7 @@ def semim(
     offline = semim_config(preset, config).mode == "offline"  # also checks the config before the run starts
     run = begin_run("semim", run_id, store_root)
     root = str(run.store.root)
-    steps = {step: child_run_id(run.run_id, step) for step in ("pretrain", "pseudo", "mixed", "label")}
+    steps = semim_step_run_ids(run.run_id)
     if not run.completed:
         with run.recording():
             parent = pretrained_model or pretrain(labelled, preset, config, labelled_sequences,

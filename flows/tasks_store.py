@@ -21,9 +21,9 @@ from autolabel.semi.pseudo_label import FirstBoxes, first_boxes_of
 from flows.io_retries import IO_RETRIES
 from flows.run_records import child_run_id
 from storage.connection import connect
-from storage.datasets import list_sequences
+from storage.datasets import list_sequences, sequences_with_ground_truth
 from storage.frames import read_sequence
-from storage.layout import INGEST_UNIT, SEED_NAME, MissingFromStore, Store, run_unit
+from storage.layout import MissingFromStore, Store, run_unit
 from storage.models import ModelRecord, get_model, list_models, register_model
 from storage.runs import (
     RunLabelStatistics,
@@ -149,7 +149,8 @@ def store_metrics(
 @task(**IO_RETRIES)
 def sequences_written(store: Store, dataset: str, sequences: list[str], run_id: str) -> list[str]:
     """Those of ``sequences`` that run ``run_id`` already committed tracks for (a re-run skips them)."""
-    return [name for name in sequences if store.unit_dir(dataset, name, run_unit(run_id)).is_dir()]
+    unit = run_unit(run_id)
+    return [name for name in sequences if unit in store.committed_units(dataset, name)]
 
 
 @task(**IO_RETRIES)
@@ -205,19 +206,13 @@ def sequences_to_label(store: Store, run_id: str, flow: str, dataset: str | None
         for r in list_runs(store, flow=flow, status="completed")
         if r.parameters == current.parameters and r.run_id != run_id
     }
-    rows = connect(store).execute(
-        "SELECT s.dataset, s.sequence, s.ingested_at FROM sequences s WHERE s.unit = ? AND s.dataset <> ? "
-        "AND (? IS NULL OR s.dataset = ?) AND EXISTS (SELECT 1 FROM tracks t WHERE t.dataset = s.dataset "
-        "AND t.sequence = s.sequence AND t.unit = ? AND t.num_boxes > 0) ORDER BY s.dataset, s.sequence",
-        [INGEST_UNIT, SEED_NAME, dataset, dataset, INGEST_UNIT],
-    ).fetchall()
     found: dict[str, list[str]] = {}
-    for name, sequence, ingested_at in rows:
-        units = {path.name for path in store.sequence_dir(name, sequence).iterdir()}
+    for ingested in sequences_with_ground_truth(connect(store), dataset):
+        units = store.committed_units(ingested.dataset, ingested.name)
         labelled = any(
-            f"unit={run_unit(child_run_id(other, name))}" in units and started >= ingested_at
+            run_unit(child_run_id(other, ingested.dataset)) in units and started >= ingested.ingested_at
             for other, started in done.items()
         )
         if not labelled:
-            found.setdefault(name, []).append(sequence)
+            found.setdefault(ingested.dataset, []).append(ingested.name)
     return found

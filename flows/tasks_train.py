@@ -7,42 +7,19 @@ receives only names and paths, never sweeps.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Literal
 
 import torch
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from autolabel.config import config_from_dict, config_to_dict
 from autolabel.data.types import LabelledSequence, Track
 from autolabel.semi import pipeline
-from autolabel.semi.config import SemimConfig, semim_preset
+from autolabel.semi.config import SemimConfig
 from autolabel.train.checkpoint import load_checkpoint
 from flows.tasks_store import read_first_boxes
 from storage.layout import Store
-
-Preset = Literal["cpu", "paper", "tiny"]
-
-
-def _merged(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
-    merged = dict(base)
-    for key, value in overrides.items():
-        if isinstance(value, Mapping) and isinstance(merged.get(key), dict):
-            merged[key] = _merged(merged[key], value)
-        else:
-            merged[key] = value
-    return merged
-
-
-def semim_config(preset: Preset, overrides: Mapping[str, Any] | None = None) -> SemimConfig:
-    """The preset, with ``overrides`` (nested keys of SemimConfig) on top; ConfigError for unknown keys."""
-    config = semim_preset(preset)
-    if not overrides:
-        return config
-    return config_from_dict(SemimConfig, _merged(config_to_dict(config), overrides))
 
 
 def checkpoint_metrics(checkpoint: Path) -> dict[str, float]:

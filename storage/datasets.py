@@ -7,8 +7,9 @@ from datetime import datetime
 
 import duckdb
 
-from storage.layout import INGEST_UNIT, MissingFromStore, Store
-from storage.sequence_files import sequence_table_sql
+from storage.layout import INGEST_UNIT, SEED_NAME, MissingFromStore, Store
+from storage.sequence_files import healthy_units, sequence_table_sql
+from storage.store_index import files_sql, freshness, index_failed, load_index, sql_string
 
 
 @dataclass(frozen=True)
@@ -51,14 +52,40 @@ class FrameInfo:
     dropped_nonfinite: int | None
 
 
-def list_datasets(conn: duckdb.DuckDBPyConnection) -> list[DatasetInfo]:
-    """Every dataset with at least one ingested sequence, by name."""
-    rows = conn.execute(
-        "SELECT dataset, count(*), sum(num_frames), sum(num_points) FROM sequences "
-        "WHERE unit = ? GROUP BY dataset ORDER BY dataset",
-        [INGEST_UNIT],
-    ).fetchall()
+_DATASETS = "SELECT dataset, count(*), sum(num_frames), sum(num_points) FROM {rows} GROUP BY dataset ORDER BY dataset"
+_INDEXED_ROWS = """(
+    SELECT dataset, num_frames, num_points FROM read_parquet({index})
+    WHERE NOT list_contains(?::VARCHAR[], dataset || '/' || sequence)
+    UNION ALL
+    SELECT dataset, num_frames, num_points FROM {live} WHERE unit = ? AND dataset <> ?)"""
+
+
+def list_datasets(conn: duckdb.DuckDBPyConnection, *, store: Store | None = None) -> list[DatasetInfo]:
+    """Every dataset with at least one ingested sequence, by name.
+
+    store: read the store's compacted index (storage.store_index) for the sequences it covers as
+    they are and only the other sequences' own folders, so the cost barely grows with the store;
+    without one, or when the store has no readable index, the store's views (every unit's files).
+    """
+    rows = _indexed_datasets(conn, store) if store is not None else None
+    if rows is None:
+        rows = conn.execute(_DATASETS.format(rows="sequences WHERE unit = ?"), [INGEST_UNIT]).fetchall()
     return [DatasetInfo(name, int(n), int(frames), int(points)) for name, n, frames, points in rows]
+
+
+def _indexed_datasets(conn: duckdb.DuckDBPyConnection, store: Store) -> list[tuple] | None:
+    """list_datasets' rows from the index plus the sequences it does not cover; None: no usable index."""
+    index = load_index(store)
+    if index is None:
+        return None
+    fresh = freshness(store, index)
+    live = files_sql(store, "sequences", [unit for key in fresh.live for unit in healthy_units(store, *key)])
+    rows = _INDEXED_ROWS.format(index=sql_string(index.path("sequences")), live=live)
+    try:
+        return conn.execute(_DATASETS.format(rows=rows), [fresh.stale, INGEST_UNIT, SEED_NAME]).fetchall()
+    except duckdb.Error as error:
+        index_failed(index, error)
+        return None
 
 
 _SEQUENCE_COLUMNS = (
@@ -80,6 +107,27 @@ def list_sequences(conn: duckdb.DuckDBPyConnection, dataset: str) -> list[Sequen
         [dataset, INGEST_UNIT],
     ).fetchall()
     return [_sequence_info(row) for row in rows]
+
+
+@dataclass(frozen=True)
+class IngestedSequence:
+    """A sequence with ground truth to start labelling from, and when it was (last) ingested."""
+
+    dataset: str
+    name: str
+    ingested_at: datetime
+
+
+def sequences_with_ground_truth(conn: duckdb.DuckDBPyConnection, dataset: str | None = None) -> list[IngestedSequence]:
+    """Every ingested sequence (of ``dataset``, or of every dataset) holding at least one ground-truth
+    box, by dataset then name."""
+    rows = conn.execute(
+        "SELECT s.dataset, s.sequence, s.ingested_at FROM sequences s WHERE s.unit = ? AND s.dataset <> ? "
+        "AND (? IS NULL OR s.dataset = ?) AND EXISTS (SELECT 1 FROM tracks t WHERE t.dataset = s.dataset "
+        "AND t.sequence = s.sequence AND t.unit = ? AND t.num_boxes > 0) ORDER BY s.dataset, s.sequence",
+        [INGEST_UNIT, SEED_NAME, dataset, dataset, INGEST_UNIT],
+    ).fetchall()
+    return [IngestedSequence(*row) for row in rows]
 
 
 def get_sequence(conn: duckdb.DuckDBPyConnection, store: Store, dataset: str, sequence: str) -> SequenceInfo:

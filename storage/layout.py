@@ -47,7 +47,9 @@ POINTS_FILE = "points.bin"
 POINT_DTYPE = "<f4"
 HIVE_KEYS: tuple[str, ...] = ("dataset", "sequence", "unit")
 
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}"
+"""A dataset, sequence or run name (unanchored, so that ids can be built of names; check_name)."""
+_NAME = re.compile(rf"^{NAME_PATTERN}$")
 
 
 class MissingFromStore(LookupError):
@@ -171,6 +173,13 @@ class Store:
     def unit_dir(self, dataset: str, sequence: str, unit: str) -> Path:
         """Folder of one committed write unit."""
         return self.sequence_dir(dataset, sequence) / f"unit={unit}"
+
+    def committed_units(self, dataset: str, sequence: str) -> set[str]:
+        """Names of the committed write units of one sequence (empty when it has none)."""
+        folder = self.sequence_dir(dataset, sequence)
+        if not folder.is_dir():
+            return set()
+        return {path.name.split("=", 1)[1] for path in folder.iterdir() if path.name.startswith("unit=")}
 
     def table_glob(self, table: str) -> str:
         """Glob of every committed file of ``table`` (one of TABLES)."""

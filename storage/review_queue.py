@@ -4,7 +4,9 @@ A frame's confidence is the lowest score among its scored boxes (pseudo labels a
 ground truth and human-reviewed boxes have none). Boxes of a track that already has a
 correction (a human_reviewed track with the same run id and track id, storage.corrections) are
 left out, so reviewing a track takes its frames off the queue. One DuckDB query over the store's
-globs: it sees each unit whole or not at all.
+globs: it sees each unit whole or not at all; or, for the whole store or one dataset, the same
+facts per unit and frame from the store's compacted index (storage.store_index) merged with that
+query over the few sequences the index does not cover as they are.
 """
 
 from __future__ import annotations
@@ -14,7 +16,17 @@ from dataclasses import dataclass
 import duckdb
 
 from storage.layout import SEED_NAME, Store
-from storage.sequence_files import sequence_table_sql
+from storage.sequence_files import healthy_units, sequence_table_sql
+from storage.store_index import (
+    KEY_SQL,
+    MERGED_FRAMES_SQL,
+    StoreIndex,
+    files_sql,
+    freshness,
+    index_failed,
+    load_index,
+    sql_string,
+)
 
 
 @dataclass(frozen=True)
@@ -67,11 +79,31 @@ def review_queue(
     dataset/sequence: only that dataset or sequence (both None: the whole store); category /
     run_id: only boxes of tracks of that category / run (a frame's confidence is then theirs).
     store: given with both dataset and sequence, only that sequence's own folder is read
-    (storage.sequence_files), so the cost does not grow with the store; else the store's views.
+    (storage.sequence_files), so the cost does not grow with the store; given without a sequence
+    or a category, the store's compacted index (storage.store_index) is read for the sequences it
+    covers as they are, and only the other sequences' folders. The index has no categories: a
+    category filter, no store, or no readable index read the store's views (every unit's files).
     """
     tables = {"boxes": "boxes", "tracks": "tracks"}
     if store is not None and dataset is not None and sequence is not None:
         tables = {name: sequence_table_sql(store, name, dataset, sequence) for name in tables}
+    elif store is not None and sequence is None and category is None:
+        found = _indexed_queue(conn, store, limit, dataset, run_id)
+        if found is not None:
+            return found
+    return _queue(conn, tables, limit, dataset, sequence, category, run_id)
+
+
+def _queue(
+    conn: duckdb.DuckDBPyConnection,
+    tables: dict[str, str],
+    limit: int,
+    dataset: str | None,
+    sequence: str | None,
+    category: str | None,
+    run_id: str | None,
+) -> list[QueuedFrame]:
+    """The queue over ``tables`` (boxes and tracks: the views, or a read_parquet of some units' files)."""
     where, params = "", [SEED_NAME]
     if dataset is not None:
         where += " AND b.dataset = ?"
@@ -90,3 +122,49 @@ def review_queue(
         QueuedFrame(d, s, int(f), float(lo), float(mean), int(n), unit, int(track))
         for d, s, f, lo, mean, n, unit, track in rows
     ]
+
+
+_COLUMNS = "dataset, sequence, frame, min_score, mean_score, num_boxes, lowest_unit, lowest_track_id"
+_INDEXED = "SELECT {columns} FROM {rows} WHERE NOT list_contains(?::VARCHAR[], {key}) {where}"
+_ORDER = " ORDER BY min_score, dataset, sequence, frame LIMIT ?"
+
+
+def _indexed_queue(
+    conn: duckdb.DuckDBPyConnection, store: Store, limit: int, dataset: str | None, run_id: str | None
+) -> list[QueuedFrame] | None:
+    """The queue from the index plus the sequences it does not cover as they are; None: no usable index.
+
+    A sequence is read wholly from the index or wholly from its folder, so the two parts hold
+    different frames: the first ``limit`` of each, merged, are the first ``limit`` of all.
+    """
+    index = load_index(store)
+    if index is None:
+        return None
+    fresh = freshness(store, index)
+    live_keys = [key for key in fresh.live if dataset is None or key[0] == dataset]
+    units = [unit for key in live_keys for unit in healthy_units(store, *key)]
+    tables = {name: files_sql(store, name, units) for name in ("boxes", "tracks")}
+    where, params = "", [fresh.stale]
+    for column, value in (("dataset", dataset), ("run_id", run_id)):
+        if value is not None:
+            where += f" AND {column} = ?"
+            params.append(value)
+    if run_id is None:  # the frames file: already merged per frame, so a top-N read
+        query = _INDEXED.format(columns=_COLUMNS, rows=_read(index, "frames"), key=KEY_SQL, where=where)
+    else:  # the rows of that run's boxes, merged per frame here
+        run_rows = "(" + _INDEXED.format(columns="*", rows=_read(index, "queue"), key=KEY_SQL, where=where) + ")"
+        query = f"SELECT {_COLUMNS} FROM ({MERGED_FRAMES_SQL.format(rows=run_rows)})"
+    try:
+        indexed = [
+            QueuedFrame(d, s, int(f), float(lo), float(mean), int(n), unit, int(track))
+            for d, s, f, lo, mean, n, unit, track in conn.execute(query + _ORDER, [*params, limit]).fetchall()
+        ]
+        live = _queue(conn, tables, limit, dataset, None, None, run_id) if units else []
+    except duckdb.Error as error:
+        index_failed(index, error)
+        return None
+    return sorted(indexed + live, key=lambda q: (q.min_score, q.dataset, q.sequence, q.frame))[:limit]
+
+
+def _read(index: StoreIndex, name: str) -> str:
+    return f"read_parquet({sql_string(index.path(name))})"

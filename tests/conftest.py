@@ -41,6 +41,17 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
 
 @pytest.fixture(scope="session")
+def sim_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The flow and CLI tests' data: a KITTI-layout root of two simulated sequences (0000, 0001)
+    of 12 sweeps, seed 0."""
+    from autolabel.sim.simulate import simulate_dataset
+
+    root = tmp_path_factory.mktemp("sim") / "kitti"
+    simulate_dataset(root, 2, 12, seed=0)
+    return root
+
+
+@pytest.fixture(scope="session")
 def kitti_layout_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A KITTI tracking root (velodyne/, label_02/, calib/) written by the product's own simulator
     and KITTI writer: sequences 0000 and 0001 of 6 sweeps each, seed 0. For the tests that need

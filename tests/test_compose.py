@@ -18,7 +18,7 @@ import pytest
 import typer.main
 import yaml
 
-from flows.cli import app as cli_app
+from cli import build_app
 
 REPO = Path(__file__).resolve().parents[1]
 SERVICES = {"postgres", "prefect-server", "prefect-worker", "api"}
@@ -51,12 +51,12 @@ def test_compose_has_the_services_health_checks_and_shared_volume(compose: dict)
 def test_autolabel_commands_name_registered_subcommands(compose: dict) -> None:
     scripts = {ep.name: ep.value for ep in metadata.entry_points(group="console_scripts")}
     declared = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
-    assert declared["autolabel"] == "flows.cli:main" == scripts["autolabel"]
-    group = typer.main.get_command(cli_app)
+    assert declared["autolabel"] == "cli:main" == scripts["autolabel"]
+    group = typer.main.get_command(build_app())
     commands = [s["command"] for s in compose["services"].values() if s.get("command", [""])[0] == "autolabel"]
     assert commands, "the api service runs the autolabel CLI"
     for command in commands:
-        assert command[1] in group.commands, f"`autolabel {command[1]}` is not registered in flows.cli"
+        assert command[1] in group.commands, f"`autolabel {command[1]}` is not registered in cli"
         options = {opt for param in group.commands[command[1]].params for opt in param.opts}
         assert {arg for arg in command[2:] if arg.startswith("--")} <= options
 

@@ -35,7 +35,7 @@ def sequence_public(info: SequenceInfo) -> SequencePublic:
 @router.get("/datasets", response_model=DatasetList, responses=error_responses(401, 403, 503))
 def get_datasets(_: ReadKey, state: StateDep) -> DatasetList:
     """Every dataset with at least one ingested sequence."""
-    items = [DatasetPublic(**vars(d)) for d in list_datasets(state.cursor())]
+    items = [DatasetPublic(**vars(d)) for d in list_datasets(state.cursor(), store=state.store)]
     return DatasetList(items=items)
 
 

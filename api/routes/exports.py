@@ -26,10 +26,10 @@ from api.errors import Conflict, PathRefused, TooManyRequests, error_responses
 from api.exports.kitti import check_kitti_tracks, kitti_chunks, sequence_calib
 from api.exports.mcap import MEDIA_TYPE as MCAP_MEDIA_TYPE
 from api.exports.mcap import mcap_download, write_mcap
-from api.exports.openlabel import openlabel_chunks
 from api.paths import resolve_inside
 from api.schemas.service import ExportCreate, ExportFormat, ExportWritten
 from api.track_index import TrackFilter, TrackIndex
+from autolabel.data.openlabel import openlabel_chunks
 from autolabel.data.types import Track
 from storage.atomic import write_bytes_atomic
 from storage.datasets import get_sequence
@@ -119,7 +119,7 @@ def _chunks(
         info = get_sequence(state.cursor(), state.store, snapshot.dataset, snapshot.sequence)
         calib, how = sequence_calib(info)
         return kitti_chunks(only_tracks, calib, len(snapshot.frames)), {"X-Autolabel-Calib": how}
-    return openlabel_chunks(index.sequence_id, tracks, snapshot.frames), {}
+    return openlabel_chunks(index.sequence_id, tracks, snapshot.frames.timestamp), {}
 
 
 @router.get(

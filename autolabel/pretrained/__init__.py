@@ -2,7 +2,7 @@
 
 ``shipped_checkpoint()`` is the file ``m2track_cpu.pt`` of this package (package data, found
 through importlib.resources, so it is there from a source checkout, an editable install or a
-wheel). ``autolabel pretrain`` (flows.cli.pretrain_command, ``make pretrained``) rebuilds it with
+wheel). ``autolabel pretrain`` (cli.pretrain_command, ``make pretrained``) rebuilds it with
 ``autolabel.pretrained.recipe``; the flows register it on first use (flows.pretrained).
 """
 

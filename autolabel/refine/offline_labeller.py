@@ -15,7 +15,9 @@ Offline, every frame of a log is there at once, so each track is estimated twice
 Confidence per box = registration fit (the share of the template matched, times a point-count
 factor) times forward/backward agreement exp(-d / agreement_scale_m), d the distance (m)
 between the two passes' centres; frames only the forward pass reached get half agreement. So
-the review queue puts first the boxes the two passes disagree on or that matched nothing.
+the review queue puts first the boxes the two passes disagree on or that matched nothing. Each
+track keeps the two factors per box as ``extras["fit"]`` and ``extras["agreement"]`` (1 on the
+given box), which label-free model selection scores (``model_selection``).
 
 With a motion model (a learned tracker) its proposal is one more prior of every step; without
 one the labeller needs no network at all. Boxes: (7,) ``(x, y, z, w, l, h, yaw)`` in the LiDAR
@@ -138,11 +140,14 @@ def _label_sequence(
         own_backward = None
         if backward is not None and position < len(rows) and rows[position] == i:
             own_backward = (backward.boxes[position][::-1], backward.confidence[position][::-1])
-        boxes, confidence = _fuse(forward.boxes[i], forward.confidence[i], own_backward, config)
+        boxes, fit, agreement = _fuse(forward.boxes[i], forward.confidence[i], own_backward, config)
+        confidence = fit * agreement
         frames = np.arange(first[i], last[i] + 1, dtype=np.int64)
         fixed = frames == first[i]
         boxes = smooth_boxes(frames, boxes, confidence, config.smoothing, fixed)
-        tracks.append(Track(request.track_id, request.category, frames, boxes, confidence, source="auto"))
+        extras = {"fit": fit, "agreement": agreement}
+        tracks.append(Track(request.track_id, request.category, frames, boxes, confidence, source="auto",
+                            extras=extras))  # fmt: skip
     return tracks
 
 
@@ -161,11 +166,12 @@ def _fuse(
     forward_conf: np.ndarray,
     backward: tuple[np.ndarray, np.ndarray] | None,
     config: OfflineLabellerConfig,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(T, 7) forward boxes and (T,) confidence, with an optional backward run over the first
-    T_b <= T frames -> (T, 7) boxes (blended with the backward run only with ``fuse_backward``)
-    and (T,) confidence (1 on the given first box)."""
-    boxes, confidence = forward_boxes.copy(), forward_conf * 0.5
+    T_b <= T frames -> (T, 7) boxes (blended with the backward run only with ``fuse_backward``),
+    (T,) registration fit and (T,) forward/backward agreement (0.5 where only the forward pass
+    went); their product is the confidence, both are 1 on the given first box."""
+    boxes, fit, agreement = forward_boxes.copy(), forward_conf.copy(), np.full(len(forward_conf), 0.5)
     if backward is not None:
         backward_boxes, backward_conf = backward
         span = len(backward_boxes)
@@ -173,14 +179,14 @@ def _fuse(
         backward_conf[-1] = forward_conf[span - 1]  # the backward start is the forward box itself
         fixed = np.zeros(span, dtype=bool)
         fixed[0] = True
-        fused, fit = fuse_forward_backward(
+        fused, fit[:span] = fuse_forward_backward(
             forward_boxes[:span], forward_conf[:span], backward_boxes, backward_conf,
             forward_distance=np.arange(span), backward_distance=np.arange(span)[::-1], fixed=fixed,
         )  # fmt: skip
         disagreement = np.linalg.norm(forward_boxes[:span, :3] - backward_boxes[:, :3], axis=1)
         if config.fuse_backward:
             boxes[:span] = fused
-        confidence[:span] = fit * np.exp(-disagreement / config.agreement_scale_m)
-    confidence[0] = 1.0
-    return boxes, confidence
+        agreement[:span] = np.exp(-disagreement / config.agreement_scale_m)
+    fit[0] = agreement[0] = 1.0
+    return boxes, fit, agreement
 

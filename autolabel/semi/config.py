@@ -1,29 +1,43 @@
-"""Configuration of a SEMIM run (M²-Track Sec. 4); defaults are the paper's (Sec. 5.4 details).
+"""Configuration of a SEMIM run (M²-Track Sec. 4); defaults are the paper's (Sec. 5.4 details)
+but for the pseudo labels.
 
 ``SemimConfig()`` is the paper's recipe: pre-train 60 epochs on the labelled data, pseudo-label
 the unlabelled data with the last model, then train a new model from scratch for another 60
 epochs on both, with lambda = alpha = 0.1, delete-cut-paste with p = 0.5 and gamma = 1.25 and
-gradient norms clipped at 1. ``semim_preset("cpu")`` fits a 2-core CPU, ``semim_preset("tiny")``
+gradient norms clipped at 1. The departures, both about pseudo labels: they come from the
+offline labeller (the last model as its motion prior, forward and backward passes,
+registration, smoothing) instead of the model's raw forward tracking, and each pseudo pair
+weighs lambda times its confidence in L_forward. ``semim_preset("paper")`` is the paper's
+recipe exactly (``pseudo_labeller="forward"``, ``pseudo_weighting="uniform"``).
+``semim_preset("cpu")`` fits a 2-core CPU, ``semim_preset("tiny")``
 runs in seconds (tests). Build one from a mapping with
 ``autolabel.config.config_from_dict(SemimConfig, values)``: unknown keys raise ConfigError.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Any, Literal
 
+from autolabel.config import config_from_dict, config_to_dict
 from autolabel.data.types import CATEGORIES
 from autolabel.errors import ConfigError
 from autolabel.model.config import ModelConfig, model_preset
+from autolabel.refine.offline_labeller import OfflineLabellerConfig
 from autolabel.semi.delete_cut_paste import MotionAugmentConfig
 from autolabel.tracking import TrackingConfig
 from autolabel.train.config import TrainConfig, train_preset
 
 SemimMode = Literal["semi", "uda", "offline"]
 SEMIM_MODES: tuple[str, ...] = ("semi", "uda", "offline")
+SemimPreset = Literal["paper", "cpu", "tiny"]
 SEMIM_PRESETS: tuple[str, ...] = ("paper", "cpu", "tiny")
 MixedInit = Literal["scratch", "parent"]
+PseudoLabeller = Literal["offline", "registration", "forward"]
+PSEUDO_LABELLERS: tuple[str, ...] = ("offline", "registration", "forward")
+PseudoWeighting = Literal["uniform", "confidence"]
+PSEUDO_WEIGHTINGS: tuple[str, ...] = ("uniform", "confidence")
 
 
 @dataclass(frozen=True)
@@ -47,6 +61,22 @@ class SemimConfig:
     labelled_fraction: the share of each mixed-training batch drawn from the labelled pairs
         (autolabel.semi.balanced_batches; the paper's separate means of the two sets); None:
         batches drawn uniformly from both sets, in their natural proportion.
+    pseudo_labeller: what makes the pseudo labels from each first box (``pseudo_label``):
+        "offline" (the product's offline labeller, autolabel.refine.offline_labeller, with the
+        pre-trained model as its motion prior; score = registration fit x forward/backward
+        agreement), "registration" (the same without the model) or "forward" (the model's own
+        frame-by-frame tracking through ``tracking``; score = the tracker's confidence; the
+        paper's). The offline labeller is the default because its boxes are much closer to the
+        truth (benchmarks/bench_pseudo_labels.py).
+    offline_labeller: the offline labeller's passes and smoothing ("offline" / "registration").
+    pseudo_weighting: the loss weight of a pseudo-labelled pair in L_forward: "uniform" (lambda,
+        the paper's) or "confidence" (lambda times the lower score of the pair's two boxes,
+        ``mixed_dataset.pair_confidence``: a box its labeller doubts adds proportionally less,
+        one scored 0 adds nothing). Applies beside ``pseudo_min_confidence``. "confidence" is
+        the default because the offline labeller's scores rank its boxes (Spearman 0.62 with
+        IoU on the simulated unlabelled set, bench_pseudo_labels.py): weighted by them the
+        boxes' mean IoU is 0.76 against 0.53 unweighted, and unlike a confidence floor no box
+        is dropped.
     pseudo_min_confidence: the mixed stage trains on each pseudo track only up to its first
         frame scored below this (``confident_prefixes``); None: on every pseudo box, as the
         paper does. The pseudo labels themselves are kept whole.
@@ -74,6 +104,9 @@ class SemimConfig:
     gt_motion_augment: bool = False
     labelled_cycle: bool = False
     labelled_fraction: float | None = 0.5
+    pseudo_labeller: PseudoLabeller = "offline"
+    offline_labeller: OfflineLabellerConfig = field(default_factory=OfflineLabellerConfig)
+    pseudo_weighting: PseudoWeighting = "confidence"
     pseudo_min_confidence: float | None = None
     grad_clip_norm: float | None = 1.0
     cycle_reach_m: float = 2.0
@@ -85,6 +118,14 @@ class SemimConfig:
     def __post_init__(self) -> None:
         if self.mixed_init not in ("scratch", "parent"):
             raise ConfigError(f"SemimConfig.mixed_init: expected 'scratch' or 'parent', got {self.mixed_init!r}")
+        if self.pseudo_labeller not in PSEUDO_LABELLERS:
+            raise ConfigError(
+                f"SemimConfig.pseudo_labeller: expected one of {PSEUDO_LABELLERS}, got {self.pseudo_labeller!r}"
+            )
+        if self.pseudo_weighting not in PSEUDO_WEIGHTINGS:
+            raise ConfigError(
+                f"SemimConfig.pseudo_weighting: expected one of {PSEUDO_WEIGHTINGS}, got {self.pseudo_weighting!r}"
+            )
         if self.mode not in SEMIM_MODES:
             raise ConfigError(f"SemimConfig.mode: expected one of {SEMIM_MODES}, got {self.mode!r}")
         names = tuple(self.categories)
@@ -120,22 +161,23 @@ class SemimConfig:
 def semim_preset(name: str, kind: Literal["m2track", "mvanilla"] = "m2track") -> SemimConfig:
     """The named preset.
 
-    "paper": ``SemimConfig()`` with the paper's network and training (a GPU).
+    "paper": the paper's recipe (a GPU): ``SemimConfig()`` with the paper's network and training
+        and the paper's pseudo labels (the model's forward tracking, every box weighing lambda).
     "cpu": the cpu model and training presets (``model_preset("cpu")``, ``train_preset("cpu")``)
-        and 30 epochs per stage, as the cpu training preset. The mixed stage trains on pseudo
-        tracks up to their first frame scored below 0.2: the weaker cpu model loses more
-        targets, and on simulated test Cars the boxes kept had a mean IoU of 0.50 against 0.20
-        for all of them.
+        and 30 epochs per stage, as the cpu training preset; offline-labeller pseudo labels
+        weighted by confidence, no confidence floor. (The forward tracker's pseudo labels were
+        cut at 0.2 here: it loses targets. The offline labeller's scores drop on a single hard
+        frame, so a floor of 0.2 keeps only 28 % of its boxes, IoU 0.88, where weighting keeps
+        all at a weighted IoU of 0.76; bench_pseudo_labels.py, 2 x 60 frames.)
     "tiny": for tests, seconds per stage: the cpu network on 64 points per frame, batches of 8,
         two steps per epoch, one epoch per stage, one thread.
     """
     if name == "paper":
-        return SemimConfig(model=model_preset("paper", kind))
+        return SemimConfig(pseudo_labeller="forward", pseudo_weighting="uniform", model=model_preset("paper", kind))
     if name == "cpu":
         return SemimConfig(
             pretrain_epochs=30,
             mixed_epochs=30,
-            pseudo_min_confidence=0.2,
             model=model_preset("cpu", kind),
             train=train_preset("cpu"),
         )
@@ -148,3 +190,22 @@ def semim_preset(name: str, kind: Literal["m2track", "mvanilla"] = "m2track") ->
             train=train,
         )
     raise ConfigError(f"unknown SEMIM preset {name!r}; valid presets: {list(SEMIM_PRESETS)}")
+
+
+def _merged(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``overrides`` on top, nested mappings merged key by key (not replaced whole)."""
+    merged = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), dict):
+            merged[key] = _merged(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def semim_config(preset: SemimPreset, overrides: Mapping[str, Any] | None = None) -> SemimConfig:
+    """The preset, with ``overrides`` (nested keys of SemimConfig) on top; ConfigError for unknown keys."""
+    config = semim_preset(preset)
+    if not overrides:
+        return config
+    return config_from_dict(SemimConfig, _merged(config_to_dict(config), overrides))

@@ -43,10 +43,31 @@ _DCP_STREAM = 7  # separates a sample's delete-cut-paste draws from its augmenta
 _CYCLE_SALT = 0x5E31  # separates the cycle loss's point sampling from the batch's
 
 
-def pseudo_pair_specs(pseudo: Sequence[LabelledSequence], config: PairConfig, weight: float) -> list[PairSpec]:
-    """The pair specs of pseudo-labelled sequences, weight ``weight``, names prefixed PSEUDO_PREFIX."""
+def pseudo_pair_specs(
+    pseudo: Sequence[LabelledSequence], config: PairConfig, weight: float, by_confidence: bool = False
+) -> list[PairSpec]:
+    """The pair specs of pseudo-labelled sequences, weight ``weight``, names prefixed PSEUDO_PREFIX.
+
+    by_confidence: each pair's weight is ``weight`` times ``pair_confidence`` (SemimConfig
+    pseudo_weighting "confidence"); a pair whose boxes were scored 0 weighs 0.
+    """
     specs = build_pair_specs(pseudo, config, weight=weight)
+    if by_confidence:
+        specs = [replace(spec, weight=weight * pair_confidence(pseudo, spec)) for spec in specs]
     return [replace(spec, sequence_name=PSEUDO_PREFIX + spec.sequence_name) for spec in specs]
+
+
+def pair_confidence(pseudo: Sequence[LabelledSequence], spec: PairSpec) -> float:
+    """The lower score of the pair's two pseudo boxes, in [0, 1]; 1 for a track without scores.
+
+    The lower one, because the target is the motion between the boxes and the previous box
+    places the search region: either one wrong makes the pair wrong.
+    """
+    track = pseudo[spec.sequence_index].tracks[spec.track_index]
+    if track.scores is None:
+        return 1.0
+    rows = np.searchsorted(track.frames, [spec.prev_frame, spec.cur_frame])
+    return float(np.clip(track.scores[rows].min(), 0.0, 1.0))
 
 
 @dataclass(frozen=True)

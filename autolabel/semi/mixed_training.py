@@ -122,7 +122,8 @@ def mixed_train(
         if semim_config.pseudo_min_confidence is not None:
             pseudo_labelled = confident_prefixes(pseudo_labelled, semim_config.pseudo_min_confidence)
         labelled_specs = build_pair_specs(labelled, config.pairs)
-        pseudo_specs = pseudo_pair_specs(pseudo_labelled, config.pairs, semim_config.unlabelled_weight)
+        by_confidence = semim_config.pseudo_weighting == "confidence"
+        pseudo_specs = pseudo_pair_specs(pseudo_labelled, config.pairs, semim_config.unlabelled_weight, by_confidence)
         floor = semim_config.pseudo_min_confidence
         cut = "" if floor is None else f" (pseudo tracks cut before their first score below {floor})"
         for name, specs, hint in (("labelled", labelled_specs, ""), ("pseudo-labelled", pseudo_specs, cut)):

@@ -1,10 +1,17 @@
 """Unlabelled sequences (a first box per object) and their pseudo labels (SEMIM Sec. 4.2).
 
 In SEMIM's setting an unlabelled sequence comes with only the first box of each target
-(``FirstBoxes``). ``pseudo_label`` follows every target of every sequence with a trained
-network through the one shared tracking loop (``autolabel.tracking.track``, batched over all
-sequences at once) and returns the tracks as pseudo labels: a box and a confidence on every
-frame from the first box to the last frame asked for, ``source="pseudo"``.
+(``FirstBoxes``). ``pseudo_label`` follows every target of every sequence from its first box
+and returns the tracks as pseudo labels: a box and a confidence on every frame from the first
+box to the last frame asked for, ``source="pseudo"``. Three labellers (``SemimConfig.pseudo_labeller``):
+
+- "offline" (the default): the offline labeller (autolabel.refine.offline_labeller) with the
+  trained network as its motion prior: forward and backward passes registering each object's
+  accumulated template, smoothing; confidence = registration fit x forward/backward agreement.
+  Every track of a sequence advances in one batch, the sequences one after another;
+- "registration": the same without the network (constant-velocity prior only);
+- "forward": the network's own frame-by-frame tracking through the shared tracking loop
+  (``autolabel.tracking.track``, batched over all sequences at once), as in the paper.
 
 Boxes: (7,) float64 ``(x, y, z, w, l, h, yaw)`` in the LiDAR frame of their frame, metres.
 """
@@ -21,7 +28,9 @@ from torch import nn
 from autolabel.data.types import LabelledSequence, Sequence
 from autolabel.errors import InputError
 from autolabel.network_tracker import NetworkTracker
+from autolabel.refine.offline_labeller import OfflineLabellerConfig, label_offline
 from autolabel.search_region import SearchRegionConfig
+from autolabel.semi.config import PSEUDO_LABELLERS, PseudoLabeller
 from autolabel.tracking import TrackingConfig, TrackRequest, track
 
 
@@ -110,19 +119,30 @@ def pseudo_label(
     progress: bool = True,
     tracking_config: TrackingConfig | None = None,
     model_id: str | None = None,
+    labeller: PseudoLabeller = "offline",
+    offline_config: OfflineLabellerConfig | None = None,
 ) -> list[LabelledSequence]:
-    """Track every object of ``unlabelled`` with ``model``; one LabelledSequence per input, in order.
+    """Label every object of ``unlabelled`` by ``labeller``; one LabelledSequence per input, in order.
 
     search_config: the search region the model was trained on (``LoadedCheckpoint.search_config``).
-    Each track has a box and a score in [0, 1] (the tracker's confidence, 1 on the given first
+    Each track has a box and a score in [0, 1] (the labeller's confidence, 1 on the given first
     box) on every frame from its first box to its last frame, ``source="pseudo"`` and
-    ``model_id``. The model runs in eval mode and gets its previous mode back.
+    ``model_id``. tracking_config: the "forward" labeller's loop; offline_config: the "offline"
+    and "registration" labellers'. The model runs in eval mode and gets its previous mode back.
     """
+    if labeller not in PSEUDO_LABELLERS:
+        raise InputError(None, f"unknown pseudo labeller {labeller!r}; expected one of {PSEUDO_LABELLERS}")
     requests = [request for u in unlabelled for request in u.requests()]
     was_training = model.training
     try:
         tracker = NetworkTracker(model, search_config, device)
-        tracks = track(requests, tracker, tracking_config or TrackingConfig(), progress=progress) if requests else []
+        if not requests:
+            tracks = []
+        elif labeller == "forward":
+            tracks = track(requests, tracker, tracking_config or TrackingConfig(), progress=progress)
+        else:
+            motion = tracker if labeller == "offline" else None
+            tracks = label_offline(requests, motion, offline_config or OfflineLabellerConfig(), progress=progress)
     finally:
         model.train(was_training)
     labelled: list[LabelledSequence] = []

@@ -7,6 +7,11 @@ batch's labelled pairs, plus lambda times its average over the batch's pseudo-la
 (``per_set_weights``). Each set is averaged on its own, as in the paper: at a low label ratio
 the few labelled pairs of a batch keep their full weight instead of being outnumbered by
 pseudo-labelled ones (averaged over the whole batch, 1 labelled pair in 20 would weigh 1/20).
+With ``SemimConfig.pseudo_weighting = "confidence"`` a pseudo pair's weight is lambda times
+its boxes' confidence (``mixed_dataset.pair_confidence``), and the pseudo pairs' average stays
+a plain mean over their count, not over their weights: a batch of doubtful pseudo boxes adds
+less to L_forward instead of being scaled back up to lambda, and a box scored 0 adds no
+gradient at all.
 L_cycle (autolabel.semi.cycle_loss) is averaged over the batch's cycle samples, the
 unlabelled pairs that delete-cut-paste left alone: the training pass's prediction for them is
 the forward half, and the backward half runs with BatchNorm's running statistics (see
@@ -36,8 +41,9 @@ MIN_CYCLE_SAMPLES = 1
 
 
 def per_set_weights(weight: torch.Tensor, unlabelled: torch.Tensor) -> torch.Tensor:
-    """(B,) sample weights (1 or lambda), (B,) bool -> (B,) weights w' with sum_i w'_i L_i / B equal to
-    mean over labelled L_i + lambda * mean over pseudo-labelled L_i (a set absent from the batch adds 0)."""
+    """(B,) sample weights w (1 labelled; lambda, or lambda x confidence, pseudo-labelled), (B,) bool ->
+    (B,) weights w' with sum_i w'_i L_i / B equal to mean over labelled w_i L_i + mean over
+    pseudo-labelled w_i L_i (a set absent from the batch adds 0)."""
     batch = weight.numel()
     n_unlabelled = unlabelled.sum()
     n_labelled = batch - n_unlabelled

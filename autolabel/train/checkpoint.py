@@ -34,6 +34,7 @@ from autolabel.config import config_from_dict, config_to_dict
 from autolabel.errors import ConfigError, InputError
 from autolabel.model.build import build_model
 from autolabel.model.config import ModelConfig
+from autolabel.network_tracker import NetworkTracker
 from autolabel.search_region import SearchRegionConfig
 from autolabel.train.config import TrainConfig
 from autolabel.train.pairs import PairSpec, data_fingerprint
@@ -182,6 +183,15 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> Loa
         torch_version=str(state.get("torch_version", "")),
     )
     return LoadedCheckpoint(model.to(device).eval(), model_config, train_config, meta)
+
+
+def load_tracker(path: str | Path, device: str = "cpu") -> NetworkTracker:
+    """The network saved at ``path`` with the search region it was trained on, ready on ``device``.
+
+    InputError when the file is missing or is not an autolabel tracker checkpoint.
+    """
+    loaded = load_checkpoint(path, device)
+    return NetworkTracker(loaded.model, loaded.search_config, device)
 
 
 def restore_training_state(

@@ -3,9 +3,7 @@ the mcap reader; and export targets kept inside the export folder."""
 
 from __future__ import annotations
 
-import json
 import math
-from importlib import resources
 from pathlib import Path
 
 import jsonschema
@@ -20,13 +18,8 @@ from storage.connection import connect
 from storage.ingest import ingest_kitti
 from storage.tracks import read_tracks
 from tests.api.conftest import GROUND_TRUTH, RUN_R1, S1_FRAMES, ApiEnv, make_env
+from tests.autolabel.data.test_openlabel import openlabel_schema
 from tests.storage.samples import small_kitti_root
-
-
-def openlabel_schema() -> dict:
-    """The official ASAM OpenLABEL 1.0.0 JSON schema, as the openlabel-checker package ships it."""
-    text = resources.files("openlabel_checker.schema_data").joinpath("openlabel_json_schema-v1.0.0.json")
-    return json.loads(text.read_text(encoding="utf-8"))
 
 
 def export(env: ApiEnv, query: str) -> object:

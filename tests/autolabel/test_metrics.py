@@ -17,6 +17,7 @@ from autolabel.metrics import (
     TrackEvaluation,
     aggregate,
     evaluate_predicted_track,
+    evaluate_sequence,
     evaluate_track,
     format_table,
     plot_curves,
@@ -104,6 +105,19 @@ def test_evaluate_predicted_track_aligns_frames() -> None:
     np.testing.assert_array_equal(result.frames, [5, 6, 7, 8])
     assert evaluate_predicted_track(gt, None).ious.tolist() == [0.0] * 4
 
+
+def test_evaluate_sequence_matches_by_track_id_and_keeps_only_non_empty_tracks_of_the_categories() -> None:
+    frames = np.arange(3)
+    boxes = np.tile(CUBE, (3, 1))
+    car, van = Track(1, "Car", frames, boxes), Track(2, "Van", frames, boxes)
+    empty = Track(3, "Car", frames[:0], boxes[:0])
+    moved = Track(2, "Van", frames, boxes + [5.0, 0, 0, 0, 0, 0, 0])
+    # The prediction for track 2 is the moved box: track 1 (no prediction) fails, 2 is 5 m off.
+    evaluations = evaluate_sequence("s", [car, van, empty], [moved, Track(9, "Car", frames, boxes)], ("Car", "Van"))
+    assert [(e.track_id, e.sequence) for e in evaluations] == [(1, "s"), (2, "s")]
+    np.testing.assert_array_equal(evaluations[0].center_errors, np.inf)
+    np.testing.assert_allclose(evaluations[1].center_errors, 5.0)
+    assert [e.track_id for e in evaluate_sequence("s", [car, van], [car, van], ("Van",))] == [2]
 
 def two_category_report():
     return aggregate(

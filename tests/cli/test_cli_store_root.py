@@ -1,5 +1,5 @@
 """Every command family reads the store root from one setting: ``--store``, else
-``AUTOLABEL_STORE_ROOT``, else ./data/store (flows.cli.store_root) - keys, ingest, serve, store
+``AUTOLABEL_STORE_ROOT``, else ./data/store (cli.store_root) - keys, ingest, serve, store
 check and the flow commands - and a flow command's bad input is one line on stderr, exit 2.
 
 The flow command runs as the real console script in a subprocess (Prefect's temporary server,
@@ -11,13 +11,14 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import uvicorn
 from typer.testing import CliRunner
 
-import flows.cli
+from cli import build_app
 from storage.api_keys import KeyRing
 from storage.ingest import ingest_kitti
 from storage.layout import open_store
@@ -37,7 +38,7 @@ def env_root(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def invoke(*args: str) -> tuple[int, str, str]:
-    result = runner.invoke(flows.cli.build_app(), list(args))
+    result = runner.invoke(build_app(), list(args))
     if result.exception is not None and not isinstance(result.exception, SystemExit):
         raise result.exception
     return result.exit_code, result.stdout, result.stderr
@@ -68,9 +69,9 @@ def test_ingest_uses_the_setting_and_store_wins_over_it(env_root: Path, sim_root
 def test_serve_hands_the_setting_to_the_app(env_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     served: list[object] = []
 
-    def run(app: str, **_: object) -> None:  # what uvicorn's factory mode does with the string
-        module, name = app.split(":")
-        served.append(getattr(__import__(module, fromlist=[name]), name)())
+    def run(app_factory: Callable[[], object], **options: object) -> None:  # what uvicorn's factory mode does
+        assert options["factory"] is True
+        served.append(app_factory())
 
     monkeypatch.setattr(uvicorn, "run", run)
     code, _, err = invoke("serve", "--port", "8123")

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-import flows.cli
+from cli import build_app
 from storage.connection import connect
 from storage.layout import open_store
 from storage.models import get_model
@@ -34,7 +34,7 @@ def test_demo_runs_semim_labels_the_unlabelled_set_and_reruns_idempotently(
 ) -> None:
     import prefect.main  # noqa: F401  (bind Prefect's log handler before CliRunner swaps stderr)
 
-    app, runner = flows.cli.build_app(), CliRunner()
+    app, runner = build_app(), CliRunner()
     first = runner.invoke(app, ["demo", "--root", str(tmp_path), *TINY])
     assert first.exit_code == 0, first.output
     scores = _scores(first.stdout)

@@ -17,7 +17,9 @@ from autolabel.data.kitti import read_kitti_sequence, write_kitti_sequence
 from autolabel.data.kitti_calib import Calib
 from autolabel.data.mcap_reader import JsonDecoderFactory, read_mcap_frames
 from autolabel.data.types import Frame, Track
-from flows.cli import app
+from cli import build_app
+
+app = build_app()
 
 runner = CliRunner()
 # LiDAR (x forward, y left, z up) -> camera (x right, y down, z forward).

@@ -9,11 +9,13 @@ import pytest
 from click.testing import Result
 from typer.testing import CliRunner
 
-from flows.cli import app
+from cli import build_app
 from storage.connection import connect
 from storage.layout import open_store
 from tests.autolabel.data.test_av2 import copy_log
 from tests.storage.samples import assert_store_empty, small_kitti_root, write_json_only_mcap
+
+app = build_app()
 
 runner = CliRunner()
 

@@ -1,4 +1,4 @@
-"""flows.cli.json_config: a ``--config FILE`` is a JSON object, or one InputError naming the file (and line)."""
+"""cli.json_config: a ``--config FILE`` is a JSON object, or one InputError naming the file (and line)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import typer
 from typer.testing import CliRunner
 
 from autolabel.errors import InputError
-from flows.cli import BadInputExitsTwo
-from flows.cli.json_config import read_json_object
+from cli import BadInputExitsTwo
+from cli.json_config import read_json_object
 
 
 def test_a_json_object_comes_back_as_its_dict_nested_values_included(tmp_path: Path) -> None:

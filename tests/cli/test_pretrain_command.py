@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-import flows.cli
 from autolabel.data.types import CATEGORIES
 from autolabel.train.checkpoint import load_checkpoint
+from cli import build_app
 
 TINY = ("--steps", "2", "--epochs", "1", "--sequences", "1", "--frames", "6", "--eval-sequences", "1",
         "--eval-frames", "4", "--quick-frames", "3", "--no-progress")  # fmt: skip
@@ -18,7 +18,7 @@ TINY = ("--steps", "2", "--epochs", "1", "--sequences", "1", "--frames", "6", "-
 @pytest.mark.slow
 def test_a_tiny_pretrain_writes_weights_configs_fingerprints_and_metrics(tmp_path: Path) -> None:
     out = tmp_path / "m.pt"
-    result = CliRunner().invoke(flows.cli.app, ["pretrain", "--out", str(out), *TINY])
+    result = CliRunner().invoke(build_app(), ["pretrain", "--out", str(out), *TINY])
     assert result.exit_code == 0, result.output
     assert f"{out}: 0." in result.stdout and "heldout_success" in result.stdout
     loaded = load_checkpoint(out)
@@ -34,12 +34,12 @@ def test_a_tiny_pretrain_writes_weights_configs_fingerprints_and_metrics(tmp_pat
 
 
 def test_an_out_folder_exits_2_with_one_line(tmp_path: Path) -> None:
-    result = CliRunner().invoke(flows.cli.app, ["pretrain", "--out", str(tmp_path), *TINY])
+    result = CliRunner().invoke(build_app(), ["pretrain", "--out", str(tmp_path), *TINY])
     assert result.exit_code == 2 and result.stderr.strip().count("\n") == 0
     assert "is a folder; --out names the checkpoint file" in result.stderr
 
 
 @pytest.mark.parametrize(("option", "value"), [("--steps", "0"), ("--frames", "1"), ("--threads", "0")])
 def test_a_budget_or_size_below_its_minimum_exits_2(tmp_path: Path, option: str, value: str) -> None:
-    result = CliRunner().invoke(flows.cli.app, ["pretrain", "--out", str(tmp_path / "m.pt"), option, value])
+    result = CliRunner().invoke(build_app(), ["pretrain", "--out", str(tmp_path / "m.pt"), option, value])
     assert result.exit_code == 2 and option in result.stderr and not (tmp_path / "m.pt").exists()

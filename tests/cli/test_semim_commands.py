@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import flows.cli
 from autolabel.data.kitti import read_calib, read_labels
 from autolabel.train.checkpoint import load_checkpoint
-from flows.cli import semim_commands
+from cli import build_app, semim_commands
 from storage.connection import connect
 from storage.datasets import list_datasets
 from storage.layout import Store
@@ -33,7 +32,7 @@ def cli(store: Store):
     # log handler to the stderr of the moment, which must not be a CliRunner stream closed after.
     import prefect.main  # noqa: F401
 
-    app = flows.cli.build_app()
+    app = build_app()
     if not any(command.name == "semim" for command in app.registered_commands):
         semim_commands.register(app)
     runner = CliRunner()
@@ -127,7 +126,25 @@ def test_adapt_a_model_to_a_kitti_sequence_on_generated_simulated_data(
     # Adapted to the categories of the init labels (not only SEMIM's default, Cars).
     semim_config = load_checkpoint(adapted.checkpoint).meta.provenance["semim_config"]
     assert list(semim_config["categories"]) == sorted({t.category for t in init_tracks})
-    assert f"labels of run cli-adapt.semim.label (model {adapted.model_id})" in out
+    # Model selection: the model it started from labelled the sequence too; the run record holds
+    # both label-free scores and the choice, and the file holds the chosen run's labels.
+    metrics = read_run(store, "cli-adapt").metrics
+    assert 0 < metrics["starting_score"] <= 1 and 0 < metrics["adapted_score"] <= 1
+    assert metrics["starting_boxes"] == metrics["adapted_boxes"] > 0
+    took_adapted = metrics["adapted_score"] - metrics["starting_score"] > metrics["selection_margin"]
+    assert metrics["selected_adapted"] == float(took_adapted)
+    kept = ("cli-adapt.semim.label", adapted.model_id) if took_adapted else ("cli-adapt.start-label", semim_model)
+    assert f"labels of run {kept[0]} (model {kept[1]})" in out
+    choice = "adapted" if took_adapted else "starting"
+    assert f"labelled by the {choice} model {kept[1]}: label-free score {metrics['adapted_score']:.3f} adapted" in out
+    stored = {t.track_id: t for t in read_tracks(connect(store), result_dataset(out), "0001", run_id=kept[0])}
+    for track_id, label in labels.items():  # the file holds the chosen run's boxes (KITTI text: 2 decimals)
+        np.testing.assert_allclose(label.boxes[:, :3], stored[track_id].boxes[:, :3], atol=0.01)
+
+
+def result_dataset(out: str) -> str:
+    """The dataset the `auto-label --data` output names ("..., dataset NAME")."""
+    return out.split("dataset ", 1)[1].split()[0]
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,8 @@ import typer
 import uvicorn
 from typer.testing import CliRunner
 
-from flows.cli import serve_command
+from api.main import create_app
+from cli import serve_command
 from storage.api_keys import KeyRing
 from storage.layout import open_store
 
@@ -53,14 +54,6 @@ def test_serve_runs_uvicorn_on_the_app_factory(app: typer.Typer, tmp_path: Path,
     result = runner.invoke(app, ["serve", "--host", "127.0.0.1", "--port", "8123", "--store", str(tmp_path)])
     assert result.exit_code == 0, result.output
     ((args, kwargs),) = calls
-    assert args == ("api.main:create_app",)
+    assert args == (create_app,)
     assert kwargs["factory"] is True and (kwargs["host"], kwargs["port"]) == ("127.0.0.1", 8123)
     assert os.environ["AUTOLABEL_STORE_ROOT"] == str(tmp_path)
-
-
-def test_the_factory_string_names_the_app_factory() -> None:
-    """flows must not import api, so the string is checked here, in a test."""
-    import importlib
-
-    module, name = serve_command.APP_FACTORY.split(":")
-    assert callable(getattr(importlib.import_module(module), name))

@@ -12,7 +12,9 @@ from autolabel.data.kitti import read_kitti_sequence
 from autolabel.sim.config import SimConfig
 from autolabel.sim.scenario import build_scenario
 from autolabel.sim.simulate import SweepRenderer, ground_truth_tracks, sequence_seed
-from flows.cli import app
+from cli import build_app
+
+app = build_app()
 
 runner = CliRunner()
 

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import os
+import time
 from pathlib import Path
 
 from click.testing import Result
 from typer.testing import CliRunner
 
-from flows.cli import app
+from cli import build_app
 from storage.layout import open_store
 from storage.store_check import check_store
 from tests.storage.samples import small_kitti_root
+
+app = build_app()
 
 runner = CliRunner()
 
@@ -69,3 +73,29 @@ def test_ingest_replace_repairs_a_damaged_unit_and_plain_ingest_says_how(
 def test_store_check_of_a_missing_store_is_one_line_and_exit_2(tmp_path: Path) -> None:
     result = run("store", "check", "--store", str(tmp_path / "nothing"))
     assert result.exit_code == 2 and result.stderr.strip().endswith("no store here (not a folder)")
+
+
+def test_store_compact_writes_once_and_replaces_a_damaged_index(kitti_layout_root: Path, tmp_path: Path) -> None:
+    _, store = ingested(kitti_layout_root, tmp_path)
+    past = time.time_ns() - 60 * 10**9  # a store quiet for a minute: its sequence is indexed
+    os.utime(store / "sequences/dataset=k/sequence=0000", ns=(past, past))
+    first = run("store", "compact", "--store", str(store))
+    assert first.exit_code == 0, first.output
+    assert first.stdout.endswith("written: 1 sequences indexed, 0 with damaged units left out\n")
+    again = run("store", "compact", "--store", str(store))
+    assert again.exit_code == 0 and "already current: 1 sequences indexed" in again.stdout
+    (covered,) = (store / "_index").glob("*.covered.parquet")
+    covered.write_bytes(b"not parquet")
+    replaced = run("store", "compact", "--store", str(store))
+    assert replaced.exit_code == 0 and "written: 1 sequences indexed" in replaced.stdout
+    assert "the newest index could not be read and was replaced" in replaced.stderr
+    rebuilt = run("store", "compact", "--full", "--store", str(store))
+    assert rebuilt.exit_code == 0 and "written: 1 sequences indexed" in rebuilt.stdout
+    assert run("store", "compact", "--store", str(tmp_path / "nothing")).exit_code == 2
+    for path in (store / "_index").iterdir():
+        path.unlink()
+    (store / "_index").rmdir()
+    (store / "_index").write_text("not a folder")  # nowhere to write: one line, exit 2, no traceback
+    blocked = run("store", "compact", "--store", str(store))
+    assert blocked.exit_code == 2 and "the index could not be written" in blocked.stderr
+    assert "Traceback" not in blocked.output

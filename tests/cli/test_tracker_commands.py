@@ -11,7 +11,6 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-import flows.cli
 from autolabel.data.kitti import read_calib, read_labels, write_labels
 from autolabel.data.types import CATEGORIES
 from autolabel.metrics import aggregate, evaluate_track, success
@@ -19,7 +18,7 @@ from autolabel.model.build import build_model
 from autolabel.model.config import model_preset
 from autolabel.train.checkpoint import TrainingData, save_checkpoint
 from autolabel.train.config import TrainConfig
-from flows.cli import tracker_commands
+from cli import build_app, tracker_commands
 
 # One torch thread: the CLI runs in the test process, and the suite shares a 2-core machine.
 QUIET = ("--threads", "1")
@@ -28,7 +27,7 @@ QUIET = ("--threads", "1")
 @pytest.fixture
 def cli():
     """Run the real CLI app (with `track` / `eval`) on ``args``; returns (exit code, stdout, stderr)."""
-    app = flows.cli.build_app()
+    app = build_app()
     if not any(command.name == "track" for command in app.registered_commands):
         tracker_commands.register(app)
     runner = CliRunner()

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-import flows.cli
 from autolabel.data.kitti import read_calib, read_labels, write_kitti_sequence
 from autolabel.data.kitti_calib import default_calib
 from autolabel.train.checkpoint import load_checkpoint
+from cli import main
 from tests.autolabel.train.scenes import synthetic_sequence
 
 REPO = Path(__file__).resolve().parents[2]
@@ -38,7 +38,7 @@ def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]):
     def run(*args: str | Path) -> tuple[int, str, str]:
         monkeypatch.setattr(sys, "argv", ["autolabel", *map(str, args)])
         with pytest.raises(SystemExit) as exit_info:
-            flows.cli.main()
+            main()
         captured = capsys.readouterr()
         return int(exit_info.value.code or 0), captured.out, captured.err
 
@@ -99,7 +99,7 @@ def test_torchrun_runs_the_same_command_with_two_processes(kitti_dir: Path, tmp_
     checkpoint = tmp_path / "ddp.pt"
     command = [
         sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-        "-m", "flows.cli.train_command",
+        "-m", "cli.train_command",
         "--data", str(kitti_dir), "--category", "all", "--out", str(checkpoint), *TINY,
     ]  # fmt: skip
     done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)

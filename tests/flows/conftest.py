@@ -1,28 +1,17 @@
-"""Fixtures of the flow tests: small simulated data and stores (the Prefect harness is tests/conftest.py's)."""
+"""Fixtures of the flow tests: small simulated stores (the Prefect harness and ``sim_root``: tests/conftest.py)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
-
 from autolabel.model.build import build_model
 from autolabel.semi.config import semim_preset
-from autolabel.sim.simulate import simulate_dataset
 from autolabel.train.checkpoint import TrainingData, save_checkpoint
 from storage.ingest import ingest_kitti
 from storage.layout import Store, open_store
 from storage.models import model_checkpoint_path, register_model
 
 LABELLED, UNLABELLED = "lab", "unl"
-
-
-@pytest.fixture(scope="session")
-def sim_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A KITTI-layout root of two simulated sequences (0000, 0001) of 12 sweeps, seed 0."""
-    root = tmp_path_factory.mktemp("sim") / "kitti"
-    simulate_dataset(root, 2, 12, seed=0)
-    return root
 
 
 def make_flow_store(folder: Path, sim_root: Path) -> Store:

@@ -9,13 +9,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-import flows.cli
 from autolabel.data.kitti import read_calib, read_labels
 from autolabel.errors import InputError
 from autolabel.model.build import build_model
 from autolabel.pretrained import shipped_checkpoint
 from autolabel.semi.config import semim_preset
 from autolabel.train.checkpoint import TrainingData, save_checkpoint
+from cli import build_app
 from flows.pretrained import shipped_model, shipped_model_id
 from storage.layout import Store, open_store
 from storage.models import get_model, list_models
@@ -64,7 +64,7 @@ def store(prefect_harness: None, sim_root: Path, tmp_path_factory: pytest.TempPa
 def run_cli(store: Store, *args: str | Path) -> tuple[int, str, str]:
     import prefect.main  # noqa: F401  (bind Prefect's log handler before CliRunner swaps stderr)
 
-    result = CliRunner().invoke(flows.cli.build_app(), [*map(str, args), "--store", str(store.root)])
+    result = CliRunner().invoke(build_app(), [*map(str, args), "--store", str(store.root)])
     if result.exception is not None and not isinstance(result.exception, SystemExit):
         raise result.exception
     return result.exit_code, result.stdout, result.stderr

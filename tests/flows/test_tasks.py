@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 from prefect.task_runners import ThreadPoolTaskRunner
 
-from autolabel.baselines import ZeroMotionTracker
-from autolabel.data.types import Frame, LabelledSequence, Sequence, Track
+from autolabel.data.types import LabelledSequence
 from autolabel.errors import ConfigError, InputError
-from autolabel.tracking import TrackingConfig
 from flows.auto_label import resolve_target
 from flows.evaluate import report_metrics
 from flows.io_retries import is_io_failure
 from flows.run_records import child_run_id, recorded_parameters
+from flows.semim import semim_step_run_ids
 from flows.settings import FlowSettings, build_task_runner
 from flows.tasks_report import artifact_key, markdown_report
 from flows.tasks_store import (
@@ -28,41 +27,18 @@ from flows.tasks_store import (
     store_tracks,
     summarize_statistics,
 )
-from flows.tasks_track import label_sequence, score_predictions
-from flows.tasks_train import semim_config
+from flows.tasks_track import score_predictions
 from storage.connection import connect
 from storage.layout import Store
 from storage.runs import RunLabelStatistics, read_run_metrics, record_run_start, record_run_status
 from storage.tracks import read_tracks
+from tests.autolabel.refine.test_sequence_labeller import still_sequence, truth_track
 from tests.flows.conftest import LABELLED, UNLABELLED, make_flow_store
 
 
 @pytest.fixture
 def store(tmp_path: Path, sim_root: Path) -> Store:
     return make_flow_store(tmp_path, sim_root)
-
-
-def still_sequence(n: int = 10) -> Sequence:
-    """n sweeps of one static 2 m cube of points at x = 10 m (every tracker should keep it put)."""
-    rng = np.random.default_rng(0)
-    cube = (rng.uniform(-1, 1, (200, 3)) + [10.0, 0.0, 0.0]).astype(np.float32)
-    return Sequence("still", [Frame(i, cube, 0.1 * i) for i in range(n)])
-
-
-def truth_track(frames: list[int], track_id: int = 1) -> Track:
-    boxes = np.tile([10.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0], (len(frames), 1))
-    boxes[:, 0] += 0.01 * np.arange(len(frames))  # distinct boxes, to see which ones are kept
-    return Track(track_id, "Car", np.array(frames, dtype=np.int64), boxes)
-
-
-def test_semim_config_merges_nested_overrides_over_the_preset_and_refuses_unknown_keys() -> None:
-    config = semim_config("tiny", {"mixed_epochs": 3, "train": {"batch_size": 4}, "categories": ["Car", "Van"]})
-    assert (config.mixed_epochs, config.train.batch_size, config.categories) == (3, 4, ("Car", "Van"))
-    assert config.train.max_steps_per_epoch == 2 and config.model.points_per_frame == 64  # the rest: tiny's
-    with pytest.raises(ConfigError, match="unknown key"):
-        semim_config("tiny", {"train": {"bogus": 1}})
-    with pytest.raises(ConfigError, match="unknown SEMIM preset"):
-        semim_config("huge")  # type: ignore[arg-type]
 
 
 def test_dataset_sequences_lists_and_checks_names(store: Store) -> None:
@@ -83,56 +59,6 @@ def test_first_boxes_keep_only_each_tracks_first_box(store: Store) -> None:
         np.testing.assert_array_equal(start.first_box, track.boxes[0])
         assert (start.first_frame, start.last_frame) == (track.frames[0], track.frames[-1])
         assert end.last_frame is None  # to the sequence's end
-
-
-def test_labelling_without_keyframes_follows_the_first_box_over_the_span_or_to_the_end() -> None:
-    sequence, init = still_sequence(), [truth_track([2, 3, 4, 5])]
-    config = TrackingConfig()
-    (span,) = label_sequence(sequence, init, ZeroMotionTracker(), config, labeller="online")
-    (to_end,) = label_sequence(sequence, init, ZeroMotionTracker(), config, to_end=True, labeller="online")
-    np.testing.assert_array_equal(span.frames, [2, 3, 4, 5])
-    np.testing.assert_array_equal(to_end.frames, np.arange(2, 10))
-    np.testing.assert_allclose(span.boxes, np.tile(init[0].boxes[0], (4, 1)))  # zero motion: stays put
-
-
-def test_the_model_free_labellers_need_no_tracker_and_keep_a_still_object_put() -> None:
-    sequence, init = still_sequence(), [truth_track([2, 3, 4, 5])]
-    (offline,) = label_sequence(sequence, init, None, TrackingConfig(), to_end=True, labeller="registration")
-    np.testing.assert_array_equal(offline.frames, np.arange(2, 10))
-    # The cube never moves: registration keeps every box within a centimetre of the first one.
-    assert np.abs(offline.boxes[:, :3] - init[0].boxes[0, :3]).max() < 0.01
-    assert offline.scores[0] == 1.0 and np.all(offline.scores[1:] > 0.5)
-    (filled,) = label_sequence(sequence, init, None, TrackingConfig(), keyframes=2, to_end=True)
-    np.testing.assert_array_equal(filled.frames, np.arange(2, 10))
-    np.testing.assert_array_equal(filled.boxes[[0, 2, 3]], init[0].boxes[[0, 2, 3]])  # the keyframes
-    with pytest.raises(InputError, match="online labeller needs a tracker"):
-        label_sequence(sequence, init, None, TrackingConfig(), labeller="online")
-
-
-def test_keyframes_every_k_th_and_the_last_are_kept_and_the_gaps_filled() -> None:
-    sequence, truth = still_sequence(), truth_track([1, 2, 3, 4, 5, 6, 7])
-    (label,) = label_sequence(sequence, [truth], ZeroMotionTracker(), TrackingConfig(), keyframes=3)
-    np.testing.assert_array_equal(label.frames, np.arange(1, 8))
-    kept = [0, 3, 6]  # positions 0, 3 and the last (6) of the labelled frames
-    np.testing.assert_array_equal(label.boxes[kept], truth.boxes[kept])
-    np.testing.assert_array_equal(label.extras["keyframe"], np.isin(np.arange(7), kept))
-    assert np.all(label.scores[kept] == 1.0)
-    # Between two keyframes each box lies between them (a blend of the forward and backward runs).
-    assert truth.boxes[0, 0] <= label.boxes[1, 0] <= truth.boxes[3, 0]
-    (tail,) = label_sequence(
-        sequence, [truth], ZeroMotionTracker(), TrackingConfig(), keyframes=3, to_end=True, labeller="online"
-    )
-    np.testing.assert_array_equal(tail.frames, np.arange(1, 10))
-    np.testing.assert_array_equal(tail.boxes[:7], label.boxes)
-    np.testing.assert_allclose(tail.boxes[7:], np.tile(truth.boxes[6], (2, 1)))
-    assert not tail.extras["keyframe"][7:].any()
-
-
-def test_a_keyframes_only_file_with_k_1_keeps_every_box() -> None:
-    sequence, keyframes = still_sequence(), truth_track([0, 4, 8])
-    (label,) = label_sequence(sequence, [keyframes], ZeroMotionTracker(), TrackingConfig(), keyframes=1)
-    np.testing.assert_array_equal(label.frames, np.arange(0, 9))
-    np.testing.assert_array_equal(label.boxes[[0, 4, 8]], keyframes.boxes)
 
 
 def test_scoring_counts_a_missing_prediction_as_failed() -> None:
@@ -183,6 +109,10 @@ def test_run_targets_and_parameters() -> None:
         resolve_target(None, None, "kitti")
     assert recorded_parameters({"a": 1, "run_id": "x", "store_root": "/s"}) == {"a": 1}
     assert child_run_id("r1", "pretrain") == "r1.pretrain"
+    # auto_label_kitti finds an adapted run's model and labels by these ids.
+    assert semim_step_run_ids("k.semim") == {
+        "pretrain": "k.semim.pretrain", "pseudo": "k.semim.pseudo", "mixed": "k.semim.mixed", "label": "k.semim.label",
+    }  # fmt: skip
 
 
 def test_artifacts_have_valid_keys_and_a_metrics_table() -> None:

@@ -100,7 +100,7 @@ def kill_ingests(root: Path, kills: int, seed: int, window_s: float) -> KillCoun
     return counts
 
 
-APP_FACTORY = "api.main:create_app"  # flows.cli.serve_command.APP_FACTORY
+APP_FACTORY = "api.main:create_app"  # what `autolabel serve` runs (cli.serve_command)
 CORRECTION = {
     "boxes": [
         {"frame": f, "x": 1.0, "y": 2.0, "z": 0.5, "w": 1.8, "l": 4.2, "h": 1.5, "yaw": 0.1} for f in (1, 2, 3, 4)

@@ -1,17 +1,18 @@
-"""run_semim end to end on two tiny simulated sequences, with the tiny preset, and its three steps."""
+"""SEMIM's three steps (the ``semim`` flow chains them) on two tiny simulated sequences, with the tiny preset."""
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from autolabel.data.types import LabelledSequence
-from autolabel.errors import InputError
+from autolabel.semi import pseudo_label as labelling
 from autolabel.semi.config import semim_preset
-from autolabel.semi.pipeline import FINAL_NAME, PRETRAINED_NAME, SemimResult, run_semim, semim_round_of
-from autolabel.semi.pseudo_label import FirstBoxes, first_boxes_of
+from autolabel.semi.pipeline import mixed_train, pretrain, pseudo_label, semim_round_of
+from autolabel.semi.pseudo_label import first_boxes_of
 from autolabel.sim.config import EgoConfig, SensorConfig, SimConfig, TrafficConfig
 from autolabel.sim.simulate import simulate_sequence
 from autolabel.train.checkpoint import load_checkpoint
@@ -31,56 +32,76 @@ def _simulated(seed: int, name: str) -> LabelledSequence:
     return simulate_sequence(config, seed=seed, name=name)
 
 
+@dataclass(frozen=True)
+class SemiSteps:
+    """The three steps' outputs: the pre-trained checkpoint, its pseudo labels, the mixed-trained one."""
+
+    pretrained: Path
+    pseudo: list[LabelledSequence]
+    final: Path
+
+
 @pytest.fixture(scope="module")
 def data() -> tuple[LabelledSequence, LabelledSequence]:
     return _simulated(1, "labelled"), _simulated(2, "unlabelled")
 
 
 @pytest.fixture(scope="module")
-def semi_run(data, tmp_path_factory) -> SemimResult:
+def semi_run(data, tmp_path_factory) -> SemiSteps:
     labelled, unlabelled = data
-    return run_semim([labelled], [first_boxes_of(unlabelled)], CONFIG, tmp_path_factory.mktemp("semi"), progress=False)
+    out = tmp_path_factory.mktemp("semi")
+    pretrained = pretrain([labelled], CONFIG, out / "pretrained.pt", progress=False)
+    pseudo = pseudo_label(pretrained, [first_boxes_of(unlabelled)], CONFIG, progress=False)
+    final = mixed_train([labelled], pseudo, CONFIG, out / "semim.pt", pretrained, progress=False)
+    return SemiSteps(pretrained, pseudo, final)
 
 
-def test_run_semim_pretrains_pseudo_labels_and_mixed_trains(data, semi_run: SemimResult) -> None:
+def test_the_steps_pretrain_pseudo_label_and_mixed_train(data, semi_run: SemiSteps) -> None:
     labelled, unlabelled = data
-    assert semi_run.pretrained_checkpoint.name == PRETRAINED_NAME and semi_run.final_checkpoint.name == FINAL_NAME
-    pretrained, final = load_checkpoint(semi_run.pretrained_checkpoint), load_checkpoint(semi_run.final_checkpoint)
+    pretrained, final = load_checkpoint(semi_run.pretrained), load_checkpoint(semi_run.final)
     assert pretrained.meta.data.sequences == ("labelled",) and pretrained.meta.provenance == {}
-    assert semim_round_of(semi_run.pretrained_checkpoint) == 0 and semim_round_of(semi_run.final_checkpoint) == 1
+    assert pretrained.meta.epoch == CONFIG.pretrain_epochs
+    assert semim_round_of(semi_run.pretrained) == 0 and semim_round_of(semi_run.final) == 1
     provenance = final.meta.provenance
-    assert provenance["parent"] == str(semi_run.pretrained_checkpoint) and provenance["mode"] == "semi"
+    assert provenance["parent"] == str(semi_run.pretrained) and provenance["mode"] == "semi"
     assert final.meta.data.sequences == ("labelled", "pseudo:unlabelled")
-    assert provenance["pseudo"]["model_ids"] == [str(semi_run.pretrained_checkpoint)]
+    assert provenance["pseudo"]["model_ids"] == [str(semi_run.pretrained)]
+    assert final.meta.metrics["unlabelled_samples"] > 0
 
-    (pseudo,) = semi_run.pseudo_labels
+    (pseudo,) = semi_run.pseudo
     assert pseudo.sequence is unlabelled.sequence
     assert [t.track_id for t in pseudo.tracks] == [t.track_id for t in unlabelled.tracks]
     for made, truth in zip(pseudo.tracks, unlabelled.tracks, strict=True):
         assert made.source == "pseudo" and len(made) == len(truth) == len(made.scores)
         assert (made.frames == truth.frames).all() and made.scores[0] == 1.0
-    assert semi_run.labels is None
-    assert set(semi_run.reports) == {"pretrain", "pseudo_labels", "mixed"}
-    assert semi_run.reports["pseudo_labels"]["tracks"] == len(unlabelled.tracks)
-    assert semi_run.reports["mixed"]["unlabelled_samples"] > 0
+        assert made.model_id == str(semi_run.pretrained)
 
 
-def test_offline_run_from_a_given_model_relabels_the_unlabelled_sequences(data, semi_run, tmp_path: Path) -> None:
+def test_a_second_round_from_the_mixed_model_counts_its_rounds(data, semi_run: SemiSteps, tmp_path: Path) -> None:
     labelled, unlabelled = data
-    config = replace(CONFIG, mode="offline")
-    result = run_semim([labelled], [first_boxes_of(unlabelled)], config, tmp_path, pretrained=semi_run.final_checkpoint,
-                       progress=False)  # fmt: skip
-    assert not (tmp_path / PRETRAINED_NAME).exists() and "pretrain" not in result.reports
-    assert result.pretrained_checkpoint == semi_run.final_checkpoint
-    assert semim_round_of(result.final_checkpoint) == 2  # a second SEMIM round on top of the first
-    (labels,) = result.labels
-    assert {t.model_id for t in labels.tracks} == {str(result.final_checkpoint)}
+    unlabelled_boxes = [first_boxes_of(unlabelled)]
+    pseudo = pseudo_label(semi_run.final, unlabelled_boxes, CONFIG, progress=False)
+    second = mixed_train([labelled], pseudo, CONFIG, tmp_path / "round2.pt", semi_run.final, progress=False)
+    assert semim_round_of(second) == 2  # a second SEMIM round on top of the first
+    (labels,) = pseudo
+    assert {t.model_id for t in labels.tracks} == {str(semi_run.final)}
     assert [len(t) for t in labels.tracks] == [len(t) for t in unlabelled.tracks]
-    assert result.reports["labels"]["boxes"] == sum(len(t) for t in unlabelled.tracks)
 
 
-def test_run_semim_needs_first_boxes(data, tmp_path: Path) -> None:
-    labelled, unlabelled = data
-    with pytest.raises(InputError, match="at least one first box"):
-        run_semim([labelled], [FirstBoxes(unlabelled.sequence, ())], CONFIG, tmp_path)
-    assert not any(tmp_path.iterdir())
+def test_the_pseudo_label_step_uses_the_configured_labeller(data, semi_run: SemiSteps) -> None:
+    _, unlabelled = data
+    loaded, starts = load_checkpoint(semi_run.pretrained), [first_boxes_of(unlabelled)]
+    boxes = {}
+    for labeller in ("offline", "forward"):
+        config = replace(CONFIG, pseudo_labeller=labeller)
+        (step,) = pseudo_label(semi_run.pretrained, starts, config, progress=False)
+        (direct,) = labelling.pseudo_label(loaded.model, loaded.search_config, starts, progress=False,
+                                           tracking_config=config.tracking, labeller=labeller,
+                                           offline_config=config.offline_labeller)  # fmt: skip
+        for a, b in zip(step.tracks, direct.tracks, strict=True):
+            np.testing.assert_allclose(a.boxes, b.boxes, atol=1e-6)
+            np.testing.assert_allclose(a.scores, b.scores, atol=1e-6)
+        boxes[labeller] = np.concatenate([t.boxes for t in step.tracks])
+    assert not np.allclose(boxes["offline"], boxes["forward"], atol=1e-3)
+    # The default step is the offline labeller's (the config's default).
+    np.testing.assert_allclose(np.concatenate([t.boxes for t in semi_run.pseudo[0].tracks]), boxes["offline"])

@@ -11,7 +11,7 @@ import torch
 from autolabel.errors import InputError
 from autolabel.model.build import build_model
 from autolabel.search_region import SearchRegionConfig
-from autolabel.semi.config import semim_preset
+from autolabel.semi.config import PSEUDO_LABELLERS, semim_preset
 from autolabel.semi.pseudo_label import (
     FirstBoxes,
     TrackStart,
@@ -53,8 +53,9 @@ def unlabelled() -> list[FirstBoxes]:
     return [a, FirstBoxes(b.sequence, starts)]
 
 
-def test_every_followed_frame_gets_a_box_and_a_score(model, unlabelled) -> None:
-    labels = pseudo_label(model, SEARCH, unlabelled, progress=False, model_id="pre.pt")
+@pytest.mark.parametrize("labeller", PSEUDO_LABELLERS)
+def test_every_followed_frame_gets_a_box_and_a_score(model, unlabelled, labeller) -> None:
+    labels = pseudo_label(model, SEARCH, unlabelled, progress=False, model_id="pre.pt", labeller=labeller)
     assert [s.sequence.name for s in labels] == ["a", "b"]
     assert [t.track_id for t in labels[0].tracks] == [0, 1, 2] and [t.track_id for t in labels[1].tracks] == [7, 8]
     spans = {("a", 0): (0, 5), ("a", 1): (0, 5), ("a", 2): (0, 5), ("b", 7): (1, 4), ("b", 8): (2, 3)}
@@ -71,13 +72,19 @@ def test_every_followed_frame_gets_a_box_and_a_score(model, unlabelled) -> None:
     assert model.training  # evaluation mode only while labelling
 
 
-def test_batched_labelling_equals_labelling_each_sequence_alone(model, unlabelled) -> None:
-    together = pseudo_label(model, SEARCH, unlabelled, progress=False)
-    for alone, batched in zip([pseudo_label(model, SEARCH, [u], progress=False)[0] for u in unlabelled], together,
-                              strict=True):  # fmt: skip
+@pytest.mark.parametrize("labeller", ["offline", "forward"])
+def test_batched_labelling_equals_labelling_each_sequence_alone(model, unlabelled, labeller) -> None:
+    together = pseudo_label(model, SEARCH, unlabelled, progress=False, labeller=labeller)
+    separate = [pseudo_label(model, SEARCH, [u], progress=False, labeller=labeller)[0] for u in unlabelled]
+    for alone, batched in zip(separate, together, strict=True):
         for a, b in zip(alone.tracks, batched.tracks, strict=True):
             np.testing.assert_allclose(a.boxes, b.boxes, atol=1e-5)
             np.testing.assert_allclose(a.scores, b.scores, atol=1e-5)
+
+
+def test_an_unknown_labeller_is_an_input_error(model, unlabelled) -> None:
+    with pytest.raises(InputError, match="unknown pseudo labeller 'online'"):
+        pseudo_label(model, SEARCH, unlabelled, progress=False, labeller="online")  # type: ignore[arg-type]
 
 
 def test_first_boxes_are_checked_and_filtered() -> None:

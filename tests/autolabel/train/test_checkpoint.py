@@ -15,6 +15,7 @@ from autolabel.train.checkpoint import (
     CHECKPOINT_FORMAT,
     TrainingData,
     load_checkpoint,
+    load_tracker,
     save_checkpoint,
 )
 from autolabel.train.pairs import build_pair_specs
@@ -102,6 +103,18 @@ def test_resume_with_another_model_config_is_refused(sequence, tmp_path: Path) -
         )  # fmt: skip
     assert not (tmp_path / "b.pt").exists()
 
+
+def test_load_tracker_runs_the_saved_network_on_its_own_search_region(tmp_path: Path) -> None:
+    config = tiny_model_config()
+    data = TrainingData(("s",), ("Car",), ("s/1/0-1",), "abc")
+    train_config = tiny_train_config()
+    path = save_checkpoint(tmp_path / "m.pt", build_model(config), config, train_config, epoch=0, data=data)
+    tracker = load_tracker(path)
+    assert tracker.search_config == load_checkpoint(path).search_config
+    assert tracker.search_config.n_prev == tracker.search_config.n_cur == 128  # the tiny config's, not the default
+    assert not tracker.model.training and tracker.device == torch.device("cpu")
+    with pytest.raises(InputError, match="no such checkpoint"):
+        load_tracker(tmp_path / "absent.pt")
 
 def test_bad_files_raise_input_error(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="no such checkpoint"):

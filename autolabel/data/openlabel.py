@@ -1,7 +1,7 @@
 """ASAM OpenLABEL 1.0.0 JSON export: one object per track, one cuboid per box, written frame by frame.
 
 Objects are keyed 0, 1, 2, ... (OpenLABEL object uids are integers or UUIDs); each object's
-``name`` is the API track id and its static ``object_data.text`` holds the provenance (source,
+``name`` is the caller's (the API's track id) and its static ``object_data.text`` holds the provenance (source,
 run_id, model_id). Per frame, each box is a ``cuboid`` in the ``lidar`` coordinate system with
 ``val = (x, y, z, qx, qy, qz, qw, sx, sy, sz)``: centre, the yaw about z as a quaternion, and
 the sizes along the box's own x, y, z axes, i.e. (l, w, h) in autolabel's convention. A scored
@@ -14,8 +14,9 @@ import json
 import math
 from collections.abc import Iterator, Sequence
 
+import numpy as np
+
 from autolabel.data.types import Track
-from storage.frames import FrameIndex
 
 SCHEMA_VERSION = "1.0.0"
 COORDINATE_SYSTEM = "lidar"
@@ -57,8 +58,11 @@ def _object(name: str, track: Track) -> dict[str, object]:
     }
 
 
-def openlabel_chunks(name: str, tracks: Sequence[tuple[str, Track]], frames: FrameIndex) -> Iterator[bytes]:
-    """The OpenLABEL document of ``tracks`` ((track id, Track) pairs) over ``frames``, in pieces."""
+def openlabel_chunks(
+    name: str, tracks: Sequence[tuple[str, Track]], timestamps: Sequence[float] | np.ndarray
+) -> Iterator[bytes]:
+    """The OpenLABEL document of ``tracks`` ((name, Track) pairs) over a sequence of frames 0..F-1
+    taken at ``timestamps`` ((F,) seconds), in pieces; the boxes in the LiDAR frame, metres."""
     header = {
         "metadata": {
             "schema_version": SCHEMA_VERSION,
@@ -68,12 +72,12 @@ def openlabel_chunks(name: str, tracks: Sequence[tuple[str, Track]], frames: Fra
         },
         "coordinate_systems": {COORDINATE_SYSTEM: {"type": "sensor_cs", "parent": "", "children": []}},
         "streams": {COORDINATE_SYSTEM: {"type": "lidar", "description": "LiDAR sweeps"}},
-        "frame_intervals": [{"frame_start": 0, "frame_end": len(frames) - 1}] if len(frames) else [],
+        "frame_intervals": [{"frame_start": 0, "frame_end": len(timestamps) - 1}] if len(timestamps) else [],
         "objects": {str(uid): _object(track_name, track) for uid, (track_name, track) in enumerate(tracks)},
     }
     yield ('{"openlabel":' + _dumps(header)[:-1] + ',"frames":{').encode()
     rows = [0] * len(tracks)
-    for frame in range(len(frames)):
+    for frame in range(len(timestamps)):
         objects: dict[str, object] = {}
         for uid, (_, track) in enumerate(tracks):
             row = rows[uid]
@@ -87,6 +91,6 @@ def openlabel_chunks(name: str, tracks: Sequence[tuple[str, Track]], frames: Fra
                     cuboid["attributes"] = {"num": [{"name": "score", "val": float(track.scores[row])}]}
                 objects[str(uid)] = {"object_data": {"cuboid": [cuboid]}}
                 rows[uid] = row + 1
-        entry = {"frame_properties": {"timestamp": float(frames.timestamp[frame])}, "objects": objects}
+        entry = {"frame_properties": {"timestamp": float(timestamps[frame])}, "objects": objects}
         yield (("," if frame else "") + f'"{frame}":' + _dumps(entry)).encode()
     yield b"}}}"
