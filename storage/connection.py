@@ -35,16 +35,23 @@ logger = logging.getLogger(__name__)
 _HIVE_TYPES = "{" + ", ".join(f"'{key}': VARCHAR" for key in HIVE_KEYS) + "}"
 
 
-def _quoted(text: str) -> str:
-    return "'" + text.replace("'", "''") + "'"
+def sql_string(text: str | Path) -> str:
+    """``text`` (a path or a glob) as a quoted SQL string literal."""
+    return "'" + str(text).replace("'", "''") + "'"
 
 
-def _files_sql(store: Store, table: str, report: StoreReport | None) -> str:
+def read_parquet_sql(files: str | Sequence[Path]) -> str:
+    """A DuckDB ``read_parquet(...)`` over ``files`` (a glob, or a list of paths) with the hive keys
+    dataset, sequence and unit as VARCHAR columns: how every query of the store reads its files."""
+    listed = sql_string(files) if isinstance(files, str) else "[" + ", ".join(sql_string(p) for p in files) + "]"
+    return f"read_parquet({listed}, hive_partitioning = true, hive_types = {_HIVE_TYPES}, union_by_name = true)"
+
+
+def _table_files(store: Store, table: str, report: StoreReport | None) -> str | list[Path]:
     """The glob of every ``table`` file, or (report with problems) the list of the healthy ones."""
     if report is None or not report.problems:
-        return _quoted(store.table_glob(table))
-    files: Sequence[Path] = [store.seed_path(table), *report.healthy_files(table)]
-    return "[" + ", ".join(_quoted(str(path)) for path in files) + "]"
+        return store.table_glob(table)
+    return [store.seed_path(table), *report.healthy_files(table)]
 
 
 def create_views(conn: duckdb.DuckDBPyConnection, store: Store, report: StoreReport | None = None) -> None:
@@ -55,10 +62,7 @@ def create_views(conn: duckdb.DuckDBPyConnection, store: Store, report: StoreRep
     when some are damaged the views read only the healthy units' files (None: glob everything).
     """
     for table in TABLES:
-        source = (
-            f"read_parquet({_files_sql(store, table, report)}, hive_partitioning = true, "
-            f"hive_types = {_HIVE_TYPES}, union_by_name = true)"
-        )
+        source = read_parquet_sql(_table_files(store, table, report))
         conn.execute(f"CREATE OR REPLACE VIEW {table} AS SELECT * FROM {source}")
 
 

@@ -7,9 +7,10 @@ from datetime import datetime
 
 import duckdb
 
+from storage.connection import sql_string
 from storage.layout import INGEST_UNIT, SEED_NAME, MissingFromStore, Store
 from storage.sequence_files import healthy_units, sequence_table_sql
-from storage.store_index import files_sql, freshness, index_failed, load_index, sql_string
+from storage.store_index import files_sql, freshness, index_failed, load_index
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import duckdb
 
+from storage.connection import sql_string
 from storage.layout import SEED_NAME, Store
 from storage.sequence_files import healthy_units, sequence_table_sql
 from storage.store_index import (
@@ -25,7 +26,6 @@ from storage.store_index import (
     freshness,
     index_failed,
     load_index,
-    sql_string,
 )
 
 

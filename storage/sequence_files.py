@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from storage.connection import _HIVE_TYPES  # the views' hive key types, so both read alike
+from storage.connection import read_parquet_sql  # as the views read, so both read alike
 from storage.layout import TABLE_FILES, Store, check_name
 from storage.unit_health import UnitRef, check_unit, unit_stamp
 
@@ -53,6 +53,4 @@ def sequence_table_sql(store: Store, table: str, dataset: str, sequence: str) ->
     The table's zero-row seed is always in the list, so a sequence without such files reads as
     no rows with the table's columns (its rows have dataset ``_schema``: filter by dataset).
     """
-    files = [store.seed_path(table), *sequence_table_files(store, table, dataset, sequence)]
-    listed = ", ".join("'" + str(path).replace("'", "''") + "'" for path in files)
-    return f"read_parquet([{listed}], hive_partitioning = true, hive_types = {_HIVE_TYPES}, union_by_name = true)"
+    return read_parquet_sql([store.seed_path(table), *sequence_table_files(store, table, dataset, sequence)])

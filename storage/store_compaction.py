@@ -15,6 +15,7 @@ import duckdb
 import pyarrow as pa
 
 from storage.atomic import write_parquet_atomic
+from storage.connection import sql_string
 from storage.layout import INGEST_UNIT, SEED_NAME, Store
 from storage.store_index import (
     COVERED_SCHEMA,
@@ -30,7 +31,6 @@ from storage.store_index import (
     index_generations_in,
     load_index,
     sequence_folders,
-    sql_string,
 )
 from storage.unit_health import UnitRef, check_unit, unit_stamp
 

@@ -36,7 +36,7 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from storage.connection import _HIVE_TYPES  # the views' hive key types, so both read alike
+from storage.connection import read_parquet_sql  # as the views read, so both read alike
 from storage.layout import SEED_NAME, TABLE_FILES, Store
 from storage.unit_health import UnitRef
 
@@ -238,14 +238,7 @@ def index_failed(index: StoreIndex, error: duckdb.Error) -> None:
     )
 
 
-def sql_string(path: Path) -> str:
-    """``path`` as a quoted SQL string literal."""
-    return "'" + str(path).replace("'", "''") + "'"
-
-
 def files_sql(store: Store, table: str, units: list[UnitRef]) -> str:
     """A DuckDB ``read_parquet(...)`` over the ``table`` files of ``units`` (plus the table's seed)."""
     name = TABLE_FILES[table]
-    files = [store.seed_path(table), *(unit.folder / name for unit in units if (unit.folder / name).is_file())]
-    listed = ", ".join(sql_string(path) for path in files)
-    return f"read_parquet([{listed}], hive_partitioning = true, hive_types = {_HIVE_TYPES}, union_by_name = true)"
+    return read_parquet_sql([store.seed_path(table), *(u.folder / name for u in units if (u.folder / name).is_file())])
