@@ -40,6 +40,18 @@ def pytest_sessionstart(session: pytest.Session) -> None:
         raise pytest.UsageError(f"--require-shared-data: real data missing: {', '.join(missing)}")
 
 
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """One torch thread for the test: tiny batches gain nothing from a second thread, which would
+    wait on a core that other work keeps busy."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def sim_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The flow and CLI tests' data: a KITTI-layout root of two simulated sequences (0000, 0001)

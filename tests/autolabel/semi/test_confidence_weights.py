@@ -27,12 +27,7 @@ PAIRS = PairConfig(max_gap=1)
 SCORES = np.array([1.0, 0.8, 0.0, 0.6, 0.9, 0.4])  # every pseudo track's per-frame confidence, 6 frames
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -34,14 +34,6 @@ def scenes():
     return labelled_and_pseudo()
 
 
-@pytest.fixture
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _batches(scenes, count: int, size: int = 8) -> list:
     """``count`` batches of ``size`` samples mixing labelled, pseudo and augmented pairs."""
     labelled, pseudo = scenes

@@ -26,13 +26,7 @@ from tests.autolabel.train.scenes import synthetic_sequence
 SEARCH = SearchRegionConfig(n_prev=64, n_cur=64)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: these batches are tiny, and a second thread waits on a core others keep busy."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from autolabel.data.kitti import list_kitti_sequences, read_kitti_sequence
 from autolabel.data.types import LabelledSequence
@@ -19,14 +18,6 @@ from autolabel.semi.pseudo_quality import pseudo_label_quality, rank_correlation
 from autolabel.sim.simulate import simulate_dataset
 from autolabel.train.checkpoint import load_checkpoint
 from tests.autolabel.train.scenes import synthetic_sequence
-
-
-@pytest.fixture
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def test_rank_correlation_uses_mean_ranks_for_ties() -> None:

@@ -122,15 +122,6 @@ def test_evaluation_runs_the_shared_tracking_loop(sequence) -> None:
     assert network_report.mean.precision == pytest.approx(precision(errors))
 
 
-@pytest.fixture
-def one_thread():
-    """Evaluate on one torch thread, like the training run: immune to a busy second core."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _short_simulated_sequence():
     """12 sweeps with the ego at ~10 m/s on a straight road and the cars within 25 m labelled.
 
