@@ -26,7 +26,7 @@ from api.runs_backend import RunsBackend
 from api.settings import Settings
 from api.track_index import TrackIndexCache
 from storage.api_keys import KeyRing
-from storage.connection import StoreViews, ThreadCursors
+from storage.connection import ThreadCursors, store_views
 from storage.layout import open_store
 from storage.sequence_snapshot import SnapshotCache
 
@@ -70,7 +70,7 @@ def create_app(settings: Settings | None = None, *, runs_backend: RunsBackend | 
     store = open_store(settings.store_root)
     # Leaves damaged units out, so one bad file does not stop the API; checks every unit in a
     # thread (GET /ready says "checking" until it is done), so start-up reads no unit.
-    views = StoreViews(store, recheck_s=settings.store_recheck_s, check_in_background=True)
+    views = store_views(store, recheck_s=settings.store_recheck_s, check_in_background=True)
     if runs_backend is None and settings.prefect_api_url:
         from api.prefect_runs import PrefectRuns  # imports prefect (seconds), only when it is used
 

@@ -14,6 +14,7 @@ from pydantic import AliasChoices, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from storage.layout import DEFAULT_STORE_ROOT
+from storage.object_store import is_s3_url, normalise_s3_url
 
 
 class Settings(BaseSettings):
@@ -21,7 +22,9 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="AUTOLABEL_", extra="forbid", populate_by_name=True)
 
-    store_root: Path = Field(DEFAULT_STORE_ROOT, description="Root folder of the Parquet store.")
+    store_root: str = Field(
+        str(DEFAULT_STORE_ROOT), description="Root folder of the Parquet store, or s3://bucket/prefix."
+    )
     data_roots: Annotated[tuple[Path, ...], NoDecode] = Field(
         (Path("data"),),
         description="Folders that requests may name files in (run parameters, export targets). "
@@ -65,6 +68,11 @@ class Settings(BaseSettings):
         "commits are seen at once, a file damaged in place within this time.",
     )
 
+    @field_validator("store_root", mode="before")
+    @classmethod
+    def _root_text(cls, value: Any) -> Any:
+        return str(value) if isinstance(value, Path) else value
+
     @field_validator("data_roots", "cors_origins", mode="before")
     @classmethod
     def _split_commas(cls, value: Any) -> Any:
@@ -76,7 +84,10 @@ class Settings(BaseSettings):
     def _absolute_roots(self) -> Settings:
         if not self.data_roots:
             raise ValueError("data_roots must name at least one folder")
-        self.store_root = self.store_root.expanduser().resolve()
+        if is_s3_url(self.store_root):
+            self.store_root = normalise_s3_url(self.store_root)
+        else:
+            self.store_root = str(Path(self.store_root).expanduser().resolve())
         self.data_roots = tuple(root.expanduser().resolve() for root in self.data_roots)
         base = self.export_dir if self.export_dir is not None else self.data_roots[0] / "exports"
         self.export_dir = base.expanduser().resolve()

@@ -1,7 +1,9 @@
 """The `autolabel` command line: one typer app, one module per group of subcommands.
 
-Bad input (autolabel.errors.InputError, ConfigError) ends the command with exit code 2 and
-a one-line message naming the file and line; the group does it, so every command gets it,
+Bad input (autolabel.errors.InputError, ConfigError) and a store on object storage that cannot
+be reached or refuses a request (storage.object_store.ObjectStoreError) end the command with exit
+code 2 and a one-line message naming the file and line (or the bucket and key); the group does it,
+so every command gets it,
 also under typer's CliRunner. Nothing else is caught: real bugs keep their traceback. Prefect
 prints nothing of its own unless ``autolabel --verbose`` (cli.prefect_output).
 """
@@ -13,6 +15,7 @@ from typer.core import TyperGroup
 
 from autolabel.errors import ConfigError, InputError
 from cli.prefect_output import prefect_output
+from storage.object_store import ObjectStoreError
 
 
 class BadInputExitsTwo(TyperGroup):
@@ -22,7 +25,7 @@ class BadInputExitsTwo(TyperGroup):
         with prefect_output(verbose=bool(ctx.params.get("verbose"))):
             try:
                 return super().invoke(ctx)
-            except (InputError, ConfigError) as error:
+            except (InputError, ConfigError, ObjectStoreError) as error:
                 typer.echo(f"error: {error}", err=True)
                 raise typer.Exit(2) from error
 

@@ -18,6 +18,9 @@ import duckdb
 import typer
 
 from storage.layout import DEFAULT_STORE_ROOT, open_store
+from storage.object_store import is_s3_url
+from storage.s3_store import QUARANTINE_PREFIX, S3Store, open_s3_store
+from storage.s3_views import check_s3_store, quarantine_s3_units
 from storage.store_check import check_store, quarantine
 from storage.store_compaction import compact as compact_index
 from storage.store_index import index_generations, load_index
@@ -25,13 +28,16 @@ from storage.store_index import index_generations, load_index
 
 def check(
     store_root: Path = typer.Option(
-        DEFAULT_STORE_ROOT, "--store", envvar="AUTOLABEL_STORE_ROOT", help="Store root folder."
+        DEFAULT_STORE_ROOT, "--store", envvar="AUTOLABEL_STORE_ROOT", help="Store root folder or s3://bucket/prefix."
     ),
     move_aside: bool = typer.Option(
         False, "--quarantine", help="Move damaged units into ROOT/_quarantine/ so the store serves cleanly."
     ),
 ) -> None:
     """Check every committed unit of the store; exit 1 and list the damaged ones."""
+    if is_s3_url(store_root):
+        _check_s3(open_s3_store(str(store_root)), move_aside)
+        return
     if not store_root.is_dir():
         typer.echo(f"error: {store_root}: no store here (not a folder)", err=True)
         raise typer.Exit(code=2)
@@ -50,13 +56,33 @@ def check(
     raise typer.Exit(code=1)
 
 
+def _check_s3(store: S3Store, move_aside: bool) -> None:
+    """``store check`` of a store on object storage: every object against its manifest's size and SHA-256."""
+    report = check_s3_store(store, deep=True)
+    for problem in report.problems:
+        typer.echo(problem.describe())
+    if not report.problems:
+        typer.echo(f"store ok: {len(report.listing)} units, none damaged")
+        return
+    if move_aside:
+        moved = quarantine_s3_units(store, report.problems)
+        typer.echo(f"moved {len(moved)} damaged units' commits to {store.location}/{QUARANTINE_PREFIX}")
+        return
+    typer.echo(f"{len(report.problems)} of {len(report.listing)} units damaged (--quarantine moves them aside)")
+    raise typer.Exit(code=1)
+
+
 def compact(
     store_root: Path = typer.Option(
-        DEFAULT_STORE_ROOT, "--store", envvar="AUTOLABEL_STORE_ROOT", help="Store root folder."
+        DEFAULT_STORE_ROOT, "--store", envvar="AUTOLABEL_STORE_ROOT", help="Store root folder or s3://bucket/prefix."
     ),
     full: bool = typer.Option(False, "--full", help="Rebuild from every unit, each checked, not only what changed."),
 ) -> None:
     """Write the store's compacted index (storage.store_index) unless it is current; safe to repeat."""
+    if is_s3_url(store_root):
+        typer.echo(f"error: {store_root}: a store on object storage has no compacted index (its readers list the "
+                   "commit manifests instead)", err=True)  # fmt: skip
+        raise typer.Exit(code=2)
     if not store_root.is_dir():
         typer.echo(f"error: {store_root}: no store here (not a folder)", err=True)
         raise typer.Exit(code=2)

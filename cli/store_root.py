@@ -22,7 +22,7 @@ StoreRootOption = Annotated[
         "--store",
         envvar=STORE_ROOT_VARIABLE,
         show_envvar=True,
-        help=f"Store root folder (default: {STORE_ROOT_VARIABLE}, else {DEFAULT_STORE_ROOT}).",
+        help=f"Store root folder or s3://bucket/prefix (default: {STORE_ROOT_VARIABLE}, else {DEFAULT_STORE_ROOT}).",
     ),
 ]
 """A command's ``store_root: StoreRootOption = DEFAULT_STORE_ROOT`` parameter."""

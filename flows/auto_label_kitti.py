@@ -158,7 +158,7 @@ def auto_label_kitti(
     if not pretrain and (adapt or labeller != "registration"):
         model_id = default_model(model_id, checkpoint, store_root)
     run = begin_run("auto_label_kitti", run_id, store_root)
-    store_root = str(run.store.root)
+    store_root = run.store.location
     dataset = kitti_dataset_name(root, sequence)
     init_run, semim_run = child_run_id(run.run_id, "init"), child_run_id(run.run_id, "semim")
     semim_steps = semim_step_run_ids(semim_run)  # its models and its labelling run, by step

@@ -54,7 +54,7 @@ def auto_label_new(
             totals = {"datasets": float(len(new)), "sequences": float(sum(map(len, new.values()))), "boxes": 0.0}
             for name, sequences in new.items():
                 labels = auto_label(name, model_id=model, sequences=sequences, keyframes=keyframes, to_end=to_end,
-                                    run_id=child_run_id(run.run_id, name), store_root=str(run.store.root))  # fmt: skip
+                                    run_id=child_run_id(run.run_id, name), store_root=run.store.location)  # fmt: skip
                 runs[name] = labels.run_id
                 totals["boxes"] += labels.metrics.get("boxes", 0.0)
             metrics = store_metrics(run.store, run.run_id, FLOW_NAME, totals)

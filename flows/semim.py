@@ -219,7 +219,7 @@ def semim(
     ``unlabelled`` with it (keyframes / label_to_end as auto_label's keyframes / to_end)."""
     offline = semim_config(preset, config).mode == "offline"  # also checks the config before the run starts
     run = begin_run("semim", run_id, store_root)
-    root = str(run.store.root)
+    root = run.store.location
     steps = semim_step_run_ids(run.run_id)
     if not run.completed:
         with run.recording():

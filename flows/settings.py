@@ -25,6 +25,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from autolabel.errors import ConfigError
 from storage.layout import DEFAULT_STORE_ROOT, Store, open_store
+from storage.object_store import is_s3_url
 
 TaskRunnerKind = Literal["threads", "dask", "ray"]
 
@@ -34,7 +35,7 @@ class FlowSettings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="AUTOLABEL_", extra="forbid", populate_by_name=True)
 
-    store_root: Path = Field(DEFAULT_STORE_ROOT, description="Root folder of the Parquet store.")
+    store_root: Path = Field(DEFAULT_STORE_ROOT, description="Root folder of the Parquet store, or s3://bucket/prefix.")
     task_runner: TaskRunnerKind = Field("threads", description="threads (default), dask or ray.")
     cluster_address: str | None = Field(
         None,
@@ -52,7 +53,11 @@ class FlowSettings(BaseSettings):
     @property
     def scratch_dir(self) -> Path:
         """``work_dir``, or the folder ``work`` beside the store root (on the same volume)."""
-        return self.work_dir if self.work_dir is not None else self.store_root.resolve().parent / "work"
+        if self.work_dir is not None:
+            return self.work_dir
+        if is_s3_url(self.store_root):  # a store on object storage: its local scratch folder
+            return settings_store(self).root / "work"
+        return self.store_root.resolve().parent / "work"
 
 
 def load_settings(store_root: str | Path | None = None) -> FlowSettings:

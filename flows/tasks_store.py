@@ -42,7 +42,7 @@ def dataset_sequences(store: Store, dataset: str, names: list[str] | None = None
     """The ingested sequences of ``dataset`` (all, or ``names`` in that order); InputError if absent."""
     stored = [info.name for info in list_sequences(connect(store), dataset)]
     if not stored:
-        raise InputError(None, f"dataset {dataset!r} holds no ingested sequence in the store at {store.root}")
+        raise InputError(None, f"dataset {dataset!r} holds no ingested sequence in the store at {store.location}")
     missing = [name for name in names or [] if name not in stored]
     if missing:
         raise InputError(None, f"dataset {dataset!r} has no sequence {', '.join(missing)} (it has {', '.join(stored)})")

@@ -27,6 +27,7 @@ from typing import Literal
 
 from storage.atomic import write_bytes_atomic
 from storage.layout import Store
+from storage.s3_store import S3Store
 
 Scope = Literal["read", "write"]
 SCOPES: tuple[str, ...] = ("read", "write")
@@ -71,28 +72,55 @@ def create_key(store: Store, scope: str, name: str | None = None) -> tuple[ApiKe
         raise ValueError(f"key name {name!r}: use 1-64 letters, digits, spaces or _.@+-")
     key = f"al_{key_id}_{secrets.token_urlsafe(32)}"
     record = ApiKey(key_id, name, scope, datetime.now(UTC).isoformat(), _digest(key))  # type: ignore[arg-type]
+    body = json.dumps(asdict(record), indent=1).encode()
+    if isinstance(store, S3Store):
+        if not store.objects.put_if_absent(_object_key(key_id), body):
+            return create_key(store, scope, name)
+        return record, key
     folder = keys_dir(store)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{key_id}.json"
     if path.exists():  # 48 random bits: practically never, but never overwrite a key
         return create_key(store, scope, name)
-    write_bytes_atomic(path, json.dumps(asdict(record), indent=1).encode())
+    write_bytes_atomic(path, body)
     path.chmod(0o600)
     return record, key
 
 
-def _read_record(path: Path) -> ApiKey | None:
+def _object_key(key_id: str) -> str:
+    """Where a store on object storage keeps key ``key_id``'s record."""
+    return f"{KEYS_DIR}/{key_id}.json"
+
+
+def _parse_record(text: str | bytes) -> ApiKey | None:
     try:
-        values = json.loads(path.read_text())
-        record = ApiKey(**values)
-    except (OSError, ValueError, TypeError):
+        record = ApiKey(**json.loads(text))
+    except (ValueError, TypeError):
         return None
     return record if record.scope in SCOPES else None
 
 
+def _read_record(path: Path) -> ApiKey | None:
+    try:
+        return _parse_record(path.read_text())
+    except OSError:
+        return None
+
+
+def _read_object(store: S3Store, key_id: str) -> ApiKey | None:
+    try:
+        return _parse_record(store.objects.get(_object_key(key_id)))
+    except FileNotFoundError:
+        return None
+
+
 def list_keys(store: Store) -> list[ApiKey]:
     """Every stored key, oldest first (digests included, keys themselves are not stored)."""
-    records = [_read_record(path) for path in sorted(keys_dir(store).glob("*.json"))]
+    if isinstance(store, S3Store):
+        ids = [info.key.rsplit("/", 1)[-1].removesuffix(".json") for info in store.objects.list(f"{KEYS_DIR}/")]
+        records = [_read_object(store, key_id) for key_id in ids]
+    else:
+        records = [_read_record(path) for path in sorted(keys_dir(store).glob("*.json"))]
     return sorted((r for r in records if r is not None), key=lambda r: r.created_at)
 
 
@@ -100,6 +128,11 @@ def revoke_key(store: Store, key_id: str) -> bool:
     """Delete key ``key_id``; False when there is no such key."""
     if not re.fullmatch(r"[0-9a-f]{12}", key_id):
         return False
+    if isinstance(store, S3Store):
+        if _read_object(store, key_id) is None:
+            return False
+        store.objects.delete([_object_key(key_id)])
+        return True
     path = keys_dir(store) / f"{key_id}.json"
     try:
         path.unlink()
@@ -116,6 +149,7 @@ class KeyRing:
     """
 
     def __init__(self, store: Store) -> None:
+        self.store = store
         self.folder = keys_dir(store)
         self._parsed: dict[str, tuple[int, int, ApiKey | None]] = {}
         self._lock = threading.Lock()
@@ -125,6 +159,9 @@ class KeyRing:
         match = _KEY.match(presented)
         if match is None:
             return None
+        if isinstance(self.store, S3Store):  # one GET: a revoked key stops working at once there too
+            record = _read_object(self.store, match.group(1))
+            return record if record is not None and hmac.compare_digest(record.sha256, _digest(presented)) else None
         path = self.folder / f"{match.group(1)}.json"
         try:
             stat = path.stat()

@@ -23,7 +23,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from autolabel.atomic_file import atomic_path, fsync_path, write_atomic
+from autolabel.atomic_file import atomic_path, create_once, fsync_path, write_atomic
 from storage.lease import LEASE_SUFFIX, Lease, is_expired, lease_path
 
 
@@ -55,6 +55,16 @@ def write_parquet_atomic(path: Path, table: pa.Table) -> None:
     """Replace ``path`` by ``table`` as Parquet, atomically (autolabel.atomic_file's policy)."""
     with atomic_path(path) as temporary:
         write_parquet(temporary, table)
+
+
+def write_parquet_once(path: Path, table: pa.Table) -> bool:
+    """Write ``table`` at ``path`` unless a file is there; False (writing nothing) when one is.
+
+    autolabel.atomic_file.create_once: a temporary file, fsynced, then hard-linked to the final
+    name; the link fails when the name exists, so two writers never both write it and a reader
+    sees the file whole or not at all.
+    """
+    return create_once(path, lambda temporary: write_parquet(temporary, table))
 
 
 _REPLACED_SUFFIX = "-replaced"

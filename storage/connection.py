@@ -27,6 +27,8 @@ from pathlib import Path
 import duckdb
 
 from storage.layout import HIVE_KEYS, TABLES, Store
+from storage.s3_store import S3Store
+from storage.s3_views import S3StoreViews
 from storage.store_check import StoreReport, UnitListing, check_listing, list_store_units
 from storage.unit_health import UnitProblem, UnitRef, unit_stamp
 
@@ -160,6 +162,9 @@ class StoreViews:
             self._folders, self._listed_at = folders, max(self._listed_at, listed_at)
         return self.report
 
+    def attach(self, cursor: duckdb.DuckDBPyConnection) -> None:
+        """Nothing to do: the views read files by path, which every cursor can (S3StoreViews registers)."""
+
     def check_in_background(self, deep: bool = False) -> None:
         """Check every unit in a thread (deep: every page), then refresh; ``checked`` is clear meanwhile."""
         with self._lock:
@@ -260,13 +265,22 @@ def _healthy_files(report: StoreReport) -> tuple[Path, ...] | None:
     return tuple(path for table in TABLES for path in report.healthy_files(table)) if report.problems else None
 
 
+def store_views(
+    store: Store, *, recheck_s: float = 0.0, check_in_background: bool = False
+) -> StoreViews | S3StoreViews:
+    """The views of ``store``: StoreViews for a folder, storage.s3_views.S3StoreViews on object storage."""
+    if isinstance(store, S3Store):
+        return S3StoreViews(store, recheck_s=recheck_s, check_in_background=check_in_background)
+    return StoreViews(store, recheck_s=recheck_s, check_in_background=check_in_background)
+
+
 def connect(store: Store) -> duckdb.DuckDBPyConnection:
     """A fresh in-memory DuckDB connection with views over ``store``'s committed files.
 
     No unit is checked: a unit whose Parquet file DuckDB cannot read is left out (StoreViews);
     a points.bin too short for its frames is found by the readers of points and by a check.
     """
-    return StoreViews(store).conn
+    return store_views(store).conn
 
 
 class ThreadCursors:
@@ -277,7 +291,7 @@ class ThreadCursors:
     so a unit damaged or committed since the last query is left out or seen.
     """
 
-    def __init__(self, conn: duckdb.DuckDBPyConnection, views: StoreViews | None = None) -> None:
+    def __init__(self, conn: duckdb.DuckDBPyConnection, views: StoreViews | S3StoreViews | None = None) -> None:
         self.conn = conn
         self.views = views
         self._local = threading.local()
@@ -291,4 +305,6 @@ class ThreadCursors:
             with self._lock:  # creating a cursor touches the shared connection
                 cursor = self.conn.cursor()
             self._local.cursor = cursor
+        if self.views is not None:
+            self.views.attach(cursor)
         return cursor

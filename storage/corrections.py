@@ -18,16 +18,15 @@ from __future__ import annotations
 import uuid
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from autolabel.data.types import Track
-from storage.atomic import commit_unit, remove_stale_staging, staged_folder, write_parquet
+from storage.atomic import remove_stale_staging, staged_folder, write_parquet
 from storage.frames import load_frame_index
-from storage.layout import Store, check_name
+from storage.layout import Store, UnitFiles, check_name
 from storage.tracks import write_track_files
 
 REVIEW_PREFIX = "review-"
@@ -120,16 +119,15 @@ def write_correction(
             "comment": [comment],
         }
         write_parquet(folder / REVIEW_FILE, pa.table(row, schema=REVIEW_SCHEMA))
-        commit_unit(folder, store.unit_dir(dataset, sequence, unit))
+        store.commit_staged(folder, dataset, sequence, unit)
     return Correction(unit, corrected, review)
 
 
-def read_review(unit_dir: Path) -> Review | None:
+def read_review(unit: UnitFiles) -> Review | None:
     """The review row of a committed review unit; None for other units."""
-    path = unit_dir / REVIEW_FILE
-    if not path.is_file():
+    if REVIEW_FILE not in unit.names:
         return None
-    row = pq.read_table(path).to_pylist()[0]
+    row = pq.read_table(unit.path(REVIEW_FILE), filesystem=unit.filesystem).to_pylist()[0]
     return Review(
         reviewer=row["reviewer"],
         reviewed_at=row["reviewed_at"],

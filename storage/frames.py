@@ -11,6 +11,9 @@ Parquet ones (about 0.3 ms per 120k-point frame, warm).
 from __future__ import annotations
 
 import functools
+import threading
+import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -29,8 +32,10 @@ from storage.layout import (
     MissingFromStore,
     Store,
     UnitDamaged,
+    UnitFiles,
     unit_keys,
 )
+from storage.s3_store import S3Store
 
 
 @dataclass
@@ -102,9 +107,7 @@ class FramesWriter:
         row["dropped_nonfinite"].append(None if reader_dropped is None else dropped_here + reader_dropped)
         row["points_file"].append(POINTS_FILE)
         row["points_offset"].append(self._offset)
-        row["pose"].append(
-            None if frame.pose is None else np.asarray(frame.pose, np.float64).ravel().tolist()
-        )
+        row["pose"].append(None if frame.pose is None else np.asarray(frame.pose, np.float64).ravel().tolist())
         self._offset += points.nbytes
         return len(points)
 
@@ -117,7 +120,10 @@ class FramesWriter:
 
 @dataclass(frozen=True)
 class FrameIndex:
-    """frames.parquet of one committed unit as arrays, (F,) each; pose (F, 4, 4) NaN when unknown."""
+    """frames.parquet of one committed unit as arrays, (F,) each; pose (F, 4, 4) NaN when unknown.
+
+    remote: where the points are on object storage (None: in ``folder`` on local disk).
+    """
 
     folder: Path
     timestamp: np.ndarray
@@ -128,6 +134,7 @@ class FrameIndex:
     points_file: tuple[str, ...]
     pose: np.ndarray
     has_pose: np.ndarray
+    remote: UnitFiles | None = None
 
     def __len__(self) -> int:
         return len(self.timestamp)
@@ -135,6 +142,8 @@ class FrameIndex:
 
 def load_frame_index(store: Store, dataset: str, sequence: str) -> FrameIndex:
     """The frame index of an ingested sequence; MissingFromStore when it is not in the store."""
+    if isinstance(store, S3Store):
+        return _remote_index(store, dataset, sequence)
     folder = store.unit_dir(dataset, sequence, INGEST_UNIT)
     path = folder / "frames.parquet"
     try:
@@ -145,9 +154,43 @@ def load_frame_index(store: Store, dataset: str, sequence: str) -> FrameIndex:
     return _cached_index(str(path), stat.st_ino, stat.st_mtime_ns)
 
 
+_REMOTE_INDEXES: OrderedDict[tuple[str, str, str], tuple[float, FrameIndex]] = OrderedDict()
+"""Frame indexes read from object storage by (store URL, dataset, sequence), with when their unit
+was last listed; a unit there changes only by a quarantine and a new ingest, which a listing older
+than REMOTE_RECHECK_S sees (as the views see commits, storage.s3_views)."""
+REMOTE_RECHECK_S = 2.0
+_REMOTE_LOCK = threading.Lock()
+
+
+def _remote_index(store: S3Store, dataset: str, sequence: str) -> FrameIndex:
+    name = (store.location, dataset, sequence)
+    cached = _REMOTE_INDEXES.get(name)
+    if cached is not None and time.monotonic() - cached[0] < REMOTE_RECHECK_S:
+        return cached[1]
+    files = store.unit_files(dataset, sequence).get(INGEST_UNIT)  # one LIST of the sequence's commits
+    if files is None:
+        with _REMOTE_LOCK:
+            _REMOTE_INDEXES.pop(name, None)
+        raise MissingFromStore(f"no sequence {dataset}/{sequence} in the store at {store.location}")
+    if cached is not None and cached[1].remote is not None and cached[1].remote.version == files.version:
+        index = cached[1]
+    else:
+        table = pq.read_table(files.path("frames.parquet"), filesystem=files.filesystem)
+        index = _index_from_table(table, Path(files.folder), files)
+    with _REMOTE_LOCK:  # API threads share the cache
+        _REMOTE_INDEXES[name] = (time.monotonic(), index)
+        _REMOTE_INDEXES.move_to_end(name)
+        while len(_REMOTE_INDEXES) > 256:
+            _REMOTE_INDEXES.popitem(last=False)
+    return index
+
+
 @functools.lru_cache(maxsize=256)
 def _cached_index(path: str, inode: int, mtime_ns: int) -> FrameIndex:
-    table = pq.read_table(path)
+    return _index_from_table(pq.read_table(path), Path(path).parent, None)
+
+
+def _index_from_table(table: pa.Table, folder: Path, remote: UnitFiles | None) -> FrameIndex:
     poses = table.column("pose")
     has_pose = ~np.asarray(poses.is_null().to_numpy(zero_copy_only=False), dtype=bool)
     pose = np.full((len(table), 4, 4), np.nan)
@@ -155,7 +198,7 @@ def _cached_index(path: str, inode: int, mtime_ns: int) -> FrameIndex:
         values = poses.filter(pa.array(has_pose)).combine_chunks().flatten().to_numpy()
         pose[has_pose] = values.reshape(-1, 4, 4)
     return FrameIndex(
-        folder=Path(path).parent,
+        folder=folder,
         timestamp=table.column("timestamp").to_numpy(),
         num_points=table.column("num_points").to_numpy(),
         num_channels=table.column("num_channels").to_numpy(),
@@ -164,6 +207,7 @@ def _cached_index(path: str, inode: int, mtime_ns: int) -> FrameIndex:
         points_file=tuple(table.column("points_file").to_pylist()),
         pose=pose,
         has_pose=has_pose,
+        remote=remote,
     )
 
 
@@ -173,7 +217,9 @@ def frame_from_index(index: FrameIndex, frame: int) -> Frame:
         raise IndexError(f"frame {frame} out of range for {len(index)} frames in {index.folder}")
     count, channels = int(index.num_points[frame]), int(index.num_channels[frame])
     points = np.empty((count, channels), dtype=POINT_DTYPE)
-    if points.nbytes:
+    if points.nbytes and index.remote is not None:
+        _read_remote_into(index.remote, index.points_file[frame], int(index.offset[frame]), points)
+    elif points.nbytes:
         _read_into(index.folder / index.points_file[frame], int(index.offset[frame]), points)
     return Frame(
         index=frame,
@@ -198,12 +244,29 @@ def _read_into(path: Path, offset: int, points: np.ndarray) -> None:
             done += got
 
 
+def _read_remote_into(unit: UnitFiles, name: str, offset: int, points: np.ndarray) -> None:
+    """Fill ``points`` from object ``name`` of ``unit`` at byte ``offset`` (one ranged GET)."""
+    data = unit.read_bytes_at(name, offset, points.nbytes)
+    if len(data) < points.nbytes:
+        problem = f"ends inside a frame at byte {offset + len(data)} (truncated)"
+        raise UnitDamaged(*unit_keys(Path(unit.folder).parent), name, problem)
+    points.reshape(-1).view(np.uint8)[:] = np.frombuffer(data, dtype=np.uint8)
+
+
 def read_frame(store: Store, dataset: str, sequence: str, index: int) -> Frame:
     """Frame ``index`` of an ingested sequence: points (N, C) float32, LiDAR frame, metres.
 
     MissingFromStore for an unknown sequence, IndexError for a frame out of range.
     """
-    return frame_from_index(load_frame_index(store, dataset, sequence), index)
+    try:
+        return frame_from_index(load_frame_index(store, dataset, sequence), index)
+    except FileNotFoundError:
+        if not isinstance(store, S3Store):
+            raise
+        # The unit was replaced within REMOTE_RECHECK_S of the cached listing: list it again.
+        with _REMOTE_LOCK:
+            _REMOTE_INDEXES.pop((store.location, dataset, sequence), None)
+        return frame_from_index(load_frame_index(store, dataset, sequence), index)
 
 
 class StoredFrames:

@@ -32,8 +32,6 @@ from autolabel.data.types import Frame, FrameSource, Track
 from autolabel.errors import InputError
 from storage.atomic import (
     UnitExists,
-    commit_unit,
-    exchange_units,
     remove_stale_staging,
     staged_folder,
     sync_tree,
@@ -42,6 +40,7 @@ from storage.atomic import (
 from storage.frames import FramesWriter
 from storage.ingest_summary import IngestSummary, SequenceSummary
 from storage.layout import INGEST_UNIT, SEQUENCE_SCHEMA, Store, check_name
+from storage.s3_store import S3Store
 from storage.tracks import write_track_files
 from storage.unit_health import unit_problem
 
@@ -70,9 +69,7 @@ class SourceSequence:
     source_topic: str | None = None
 
 
-def write_sequence_unit(
-    folder: Path, source: SourceSequence, on_frame: Callable[[int], object]
-) -> SequenceSummary:
+def write_sequence_unit(folder: Path, source: SourceSequence, on_frame: Callable[[int], object]) -> SequenceSummary:
     """Write ``source`` into the staging ``folder`` as an ingest unit; status is "written"."""
     with FramesWriter(folder) as writer:
         for i in range(len(source.frames)):
@@ -111,10 +108,12 @@ def write_sequence_unit(
     )
 
 
-def committed_summary(unit: Path, name: str) -> SequenceSummary:
+def committed_summary(store: Store, dataset: str, name: str) -> SequenceSummary:
     """The summary of an already committed ingest unit (status "unchanged")."""
-    sequence = pq.read_table(unit / "sequence.parquet").to_pylist()[0]
-    frames = pq.read_table(unit / "frames.parquet", columns=["frame", "missing", "num_points"])
+    unit = store.unit_files(dataset, name)[INGEST_UNIT]
+    fs = unit.filesystem
+    sequence = pq.read_table(unit.path("sequence.parquet"), filesystem=fs).to_pylist()[0]
+    frames = pq.read_table(unit.path("frames.parquet"), columns=["frame", "missing", "num_points"], filesystem=fs)
     missing = frames.column("missing").to_pylist()
     counts = frames.column("num_points").to_pylist()
     indices = frames.column("frame").to_pylist()
@@ -127,8 +126,8 @@ def committed_summary(unit: Path, name: str) -> SequenceSummary:
         num_points=sequence["num_points"],
         dropped_nonfinite=sequence["dropped_nonfinite"],
         dropped_zero=sequence["dropped_zero"],
-        num_tracks=pq.read_metadata(unit / "tracks.parquet").num_rows,
-        num_boxes=pq.read_metadata(unit / "boxes.parquet").num_rows,
+        num_tracks=pq.read_metadata(unit.path("tracks.parquet"), filesystem=fs).num_rows,
+        num_boxes=pq.read_metadata(unit.path("boxes.parquet"), filesystem=fs).num_rows,
     )
 
 
@@ -150,12 +149,12 @@ def ingest_sources(
     to_write: list[tuple[SourceSequence, Path, bool]] = []
     for source in sources:
         final = store.unit_dir(dataset, source.name, INGEST_UNIT)
-        if not final.exists():
+        if not store.has_unit(dataset, source.name, INGEST_UNIT):
             to_write.append((source, final, False))
         elif replace:  # also what repairs a damaged unit: its files are never read
             to_write.append((source, final, True))
         elif _committed_fingerprint(store, dataset, source) == source.fingerprint:
-            summaries[source.name] = committed_summary(final, source.name)
+            summaries[source.name] = committed_summary(store, dataset, source.name)
         else:
             raise InputError(
                 source.source_path,
@@ -178,19 +177,19 @@ def ingest_sources(
         for folder, _, _, _ in staged:
             sync_tree(folder)
         lost: list[str] = []
-        for (folder, final, replacing, summary), (source, _, _) in zip(staged, to_write, strict=True):
-            if replacing and final.exists():
-                exchange_units(folder, final)
+        for (folder, _, replacing, summary), (source, _, _) in zip(staged, to_write, strict=True):
+            if replacing and store.has_unit(dataset, source.name, INGEST_UNIT):
+                store.replace_staged(folder, dataset, source.name, INGEST_UNIT)
                 summary = dataclasses.replace(summary, status="replaced")
             else:
                 try:
-                    commit_unit(folder, final)
+                    store.commit_staged(folder, dataset, source.name, INGEST_UNIT)
                 except UnitExists:
                     # Another writer committed this sequence since it was checked above.
                     if _committed_fingerprint(store, dataset, source) != source.fingerprint:
                         lost.append(source.name)
                         continue
-                    summary = committed_summary(final, source.name)
+                    summary = committed_summary(store, dataset, source.name)
             summaries[summary.sequence] = summary
     if lost:
         raise InputError(
@@ -199,20 +198,22 @@ def ingest_sources(
             f"(the other sequences were ingested); ingest again with replace (--replace) to swap them",
         )
     ordered = tuple(summaries[source.name] for source in sources)
-    return IngestSummary(dataset, source_format, src, store.root, ordered)
+    return IngestSummary(dataset, source_format, src, store.location, ordered)
 
 
 def _committed_fingerprint(store: Store, dataset: str, source: SourceSequence) -> str:
     """The fingerprint of the committed ingest unit of ``source``; InputError when it is damaged."""
-    problem = unit_problem(store, dataset, source.name, INGEST_UNIT)
+    # On object storage the manifest's sizes and checksums are checked by the readers instead.
+    problem = None if isinstance(store, S3Store) else unit_problem(store, dataset, source.name, INGEST_UNIT)
     if problem is not None:
         raise InputError(
             source.source_path,
             f"sequence {dataset}/{source.name} is damaged in the store ({problem.file}: {problem.problem}); "
             "ingest again with replace (--replace) to repair it, or run autolabel store check --quarantine",
         )
-    final = store.unit_dir(dataset, source.name, INGEST_UNIT)
-    return pq.read_table(final / "sequence.parquet", columns=["fingerprint"]).column(0)[0].as_py()
+    unit = store.unit_files(dataset, source.name)[INGEST_UNIT]
+    table = pq.read_table(unit.path("sequence.parquet"), columns=["fingerprint"], filesystem=unit.filesystem)
+    return table.column(0)[0].as_py()
 
 
 def checked_dataset(dataset: str) -> str:

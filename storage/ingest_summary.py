@@ -38,7 +38,7 @@ class IngestSummary:
     dataset: str
     source_format: str
     src: Path
-    store_root: Path
+    store_root: str  # a folder, or s3://bucket/prefix
     sequences: tuple[SequenceSummary, ...]
 
     def count(self, status: SequenceStatus) -> int:

@@ -24,17 +24,26 @@ Points layout (chosen by benchmarks/bench_frame_read.py): one raw file per seque
 offsets in frames.parquet; reading a frame seeks and reads only that frame's bytes.
 Every glob also matches one zero-row ``dataset=_schema`` seed per table, so DuckDB views over an
 empty store still have their columns.
+
+The same store on S3-compatible object storage (``s3://bucket/prefix``) is storage.s3_store's
+S3Store: the methods of Store below (units by name, commits, records) are what readers and writers
+use, so that they work on both.
 """
 
 from __future__ import annotations
 
+import os
 import re
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
+import pyarrow.fs as pafs
+import pyarrow.parquet as pq
 
-from storage.atomic import write_parquet_atomic
+from storage.atomic import commit_unit, exchange_units, write_parquet_atomic, write_parquet_once
+from storage.object_store import is_s3_url
 
 DEFAULT_STORE_ROOT = Path("data/store")
 SEQUENCES_DIR = "sequences"
@@ -149,10 +158,103 @@ TABLE_FILES: dict[str, str] = {
 
 
 @dataclass(frozen=True)
+class UnitFiles:
+    """Where one committed unit's files are, for readers that work on any store (local or S3).
+
+    filesystem / folder: a pyarrow filesystem and the unit's folder in it; version: changes
+    when the unit is replaced (the folder's inode locally, the writer's id on S3); names: its files;
+    read_range: read (file name, byte offset, size) in one request where the store has a cheaper
+    way than opening the file (S3: one ranged GET, no HEAD); None: open it on ``filesystem``.
+    """
+
+    filesystem: pafs.FileSystem
+    folder: str
+    version: str
+    names: frozenset[str]
+    read_range: Callable[[str, int, int], bytes] | None = field(default=None, compare=False)
+
+    def path(self, name: str) -> str:
+        return f"{self.folder}/{name}"
+
+    def read_bytes_at(self, name: str, offset: int, size: int) -> bytes:
+        """``size`` bytes of file ``name`` from ``offset`` (fewer at its end)."""
+        if self.read_range is not None:
+            return self.read_range(name, offset, size)
+        with self.filesystem.open_input_file(self.path(name)) as stream:
+            return stream.read_at(size, offset)
+
+
+_LOCAL_FILESYSTEM = pafs.LocalFileSystem()
+
+
+@dataclass(frozen=True)
 class Store:
-    """A store root (an absolute path); open one with open_store."""
+    """A store root (an absolute path); open one with open_store. storage.s3_store.S3Store is the
+    same store on object storage: the methods below are what readers and writers use on both."""
 
     root: Path
+
+    @property
+    def location(self) -> str:
+        """What to call the store in messages: its folder, or its s3:// URL."""
+        return str(self.root)
+
+    def has_unit(self, dataset: str, sequence: str, unit: str) -> bool:
+        return self.unit_dir(dataset, sequence, unit).exists()
+
+    def unit_files(self, dataset: str, sequence: str) -> dict[str, UnitFiles]:
+        """The committed units of one sequence by name (one directory read per unit)."""
+        found = {}
+        try:
+            entries = list(os.scandir(self.sequence_dir(dataset, sequence)))
+        except (FileNotFoundError, NotADirectoryError):
+            return {}
+        for entry in entries:
+            if entry.name.startswith("unit=") and entry.is_dir(follow_symlinks=False):
+                try:
+                    names = frozenset(os.listdir(entry.path))
+                except FileNotFoundError:
+                    continue  # replaced or quarantined this instant
+                found[entry.name[len("unit=") :]] = UnitFiles(_LOCAL_FILESYSTEM, entry.path, str(entry.inode()), names)
+        return found
+
+    def commit_staged(self, staged: Path, dataset: str, sequence: str, unit: str) -> None:
+        """Make staged folder ``staged`` the committed unit (storage.atomic.commit_unit); UnitExists if taken."""
+        commit_unit(staged, self.unit_dir(dataset, sequence, unit))
+
+    def replace_staged(self, staged: Path, dataset: str, sequence: str, unit: str) -> None:
+        """Replace committed unit ``dataset/sequence/unit`` by folder ``staged`` (storage.atomic.exchange_units)."""
+        exchange_units(staged, self.unit_dir(dataset, sequence, unit))
+
+    # Records: small Parquet files outside the units (runs, models), by key relative to the root.
+    def write_record(self, key: str, table: pa.Table, *, once: bool = False) -> bool:
+        """Write record ``key`` atomically; once: only if absent (False, writing nothing, when present)."""
+        path = self.root / key
+        if once:
+            return write_parquet_once(path, table)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_parquet_atomic(path, table)
+        return True
+
+    def read_record(self, key: str, columns: list[str] | None = None) -> pa.Table | None:
+        """Record ``key``, or None when there is none."""
+        try:
+            return pq.read_table(self.root / key, columns=columns)
+        except FileNotFoundError:
+            return None
+
+    def list_records(self, prefix: str) -> list[str]:
+        """The keys of the records in ``prefix``'s folder whose names start as its last part, sorted."""
+        folder, _, start = prefix.rpartition("/")
+        return sorted(f"{folder}/{p.name}" for p in (self.root / folder).glob(f"{start}*") if p.is_file())
+
+    def keep_file(self, key: str, path: Path) -> str:
+        """Make local file ``path`` the store's file ``key`` (here: it already is); -> how records name it."""
+        return str(path.expanduser().resolve())
+
+    def local_file(self, name: str) -> Path:
+        """A file a record names (``keep_file``), as a local path."""
+        return Path(name)
 
     @property
     def sequences_dir(self) -> Path:
@@ -190,7 +292,12 @@ class Store:
 
 
 def open_store(root: str | Path = DEFAULT_STORE_ROOT) -> Store:
-    """The store at ``root``, created (with its zero-row seed files) when absent."""
+    """The store at ``root`` (a folder, or ``s3://bucket/prefix``), created with its seed files when absent."""
+    if is_s3_url(root):
+        # Imported here: storage.s3_store builds on this module (S3Store is a Store).
+        from storage.s3_store import open_s3_store
+
+        return open_s3_store(str(root))
     store = Store(Path(root).expanduser().resolve())
     store.staging_dir.mkdir(parents=True, exist_ok=True)
     for table, schema in TABLES.items():

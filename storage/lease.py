@@ -79,7 +79,7 @@ def write_lease(
     os.replace(temporary, path)
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -109,7 +109,7 @@ def is_expired(folder: Path, now: float | None = None, policy: LeasePolicy = DEF
             return True
     if now - heartbeat > timeout:
         return True
-    return host == host_id() and not _pid_alive(pid)
+    return host == host_id() and not pid_alive(pid)
 
 
 class Lease:

@@ -27,11 +27,10 @@ from typing import Any
 
 import duckdb
 import pyarrow as pa
-import pyarrow.parquet as pq
 
-from storage.atomic import fsync_path
+from storage.atomic import fsync_path, write_parquet_once
 from storage.layout import SEED_NAME, MissingFromStore, Store, check_name
-from storage.runs import write_parquet_once
+from storage.s3_store import S3Store
 
 MODELS_DIR = "models"
 MODEL_FILE = "model.parquet"
@@ -65,7 +64,12 @@ class ModelRecord:
 
 
 def model_dir(store: Store, model_id: str) -> Path:
-    return store.root / MODELS_DIR / f"model={check_name('model id', model_id)}"
+    return store.root / model_key(model_id)
+
+
+def model_key(model_id: str) -> str:
+    """The folder of model ``model_id``'s record and checkpoint, relative to the store root."""
+    return f"{MODELS_DIR}/model={check_name('model id', model_id)}"
 
 
 def model_checkpoint_path(store: Store, model_id: str) -> Path:
@@ -113,12 +117,16 @@ def register_model(
     path = Path(checkpoint).expanduser().resolve()
     if not path.is_file():
         raise ValueError(f"model {model_id!r}: no checkpoint file at {path}")
-    if parent is not None and not (model_dir(store, parent) / MODEL_FILE).is_file():
+    if parent is not None and store.read_record(f"{model_key(parent)}/{MODEL_FILE}", columns=["model_id"]) is None:
         raise ValueError(f"model {model_id!r}: parent model {parent!r} is not registered")
+    if store.read_record(f"{model_key(model_id)}/{MODEL_FILE}", columns=["model_id"]) is not None:
+        return False  # registered already: its checkpoint is not uploaded again
+    # On object storage the checkpoint is uploaded beside the record, which names its URL.
+    kept = store.keep_file(f"{model_key(model_id)}/{CHECKPOINT_FILE}", path)
     values = {str(k): float(v) for k, v in (metrics or {}).items()}
     row = {
         "model_id": [check_name("model id", model_id)],
-        "checkpoint": [str(path)],
+        "checkpoint": [kept],
         "config": [json.dumps(dict(config), sort_keys=True, default=str)],
         "parent": [parent],
         "datasets": [list(datasets)],
@@ -126,15 +134,15 @@ def register_model(
         "run_id": [run_id],
         "created_at": [datetime.now(UTC)],
     }
-    return write_parquet_once(model_dir(store, model_id) / MODEL_FILE, pa.table(row, schema=MODEL_SCHEMA))
+    return store.write_record(f"{model_key(model_id)}/{MODEL_FILE}", pa.table(row, schema=MODEL_SCHEMA), once=True)
 
 
-def _model_record(row: dict[str, Any]) -> ModelRecord:
+def _model_record(row: dict[str, Any], checkpoint: Path | None = None) -> ModelRecord:
     metrics = row["metrics"]
     pairs = metrics.items() if isinstance(metrics, dict) else (metrics or [])
     return ModelRecord(
         model_id=row["model_id"],
-        checkpoint=Path(row["checkpoint"]),
+        checkpoint=checkpoint if checkpoint is not None else Path(row["checkpoint"]),
         config=json.loads(row["config"]),
         parent=row["parent"],
         datasets=tuple(row["datasets"] or ()),
@@ -145,12 +153,16 @@ def _model_record(row: dict[str, Any]) -> ModelRecord:
 
 
 def get_model(store: Store, model_id: str) -> ModelRecord:
-    """The registered model ``model_id``; MissingFromStore when there is none."""
-    path = model_dir(store, model_id) / MODEL_FILE
-    if not path.is_file():
+    """The registered model ``model_id``; MissingFromStore when there is none.
+
+    Its checkpoint is a local file (on object storage: downloaded into the scratch folder once).
+    """
+    table = store.read_record(f"{model_key(model_id)}/{MODEL_FILE}")
+    if table is None:
         known = ", ".join(m.model_id for m in list_models(store)) or "none"
-        raise MissingFromStore(f"no model {model_id!r} in the store at {store.root} (registered: {known})")
-    return _model_record(pq.read_table(path).to_pylist()[0])
+        raise MissingFromStore(f"no model {model_id!r} in the store at {store.location} (registered: {known})")
+    row = table.to_pylist()[0]
+    return _model_record(row, store.local_file(row["checkpoint"]))
 
 
 def model_lineage(store: Store, model_id: str) -> list[ModelRecord]:
@@ -175,7 +187,15 @@ def create_models_view(conn: duckdb.DuckDBPyConnection, store: Store) -> None:
 
 
 def list_models(store: Store, dataset: str | None = None) -> list[ModelRecord]:
-    """Every registered model (trained on ``dataset``, when given), oldest first."""
+    """Every registered model (trained on ``dataset``, when given), oldest first.
+
+    On object storage the checkpoints are named by URL, not downloaded (get_model downloads one).
+    """
+    if isinstance(store, S3Store):
+        keys = [key for key in store.list_records(f"{MODELS_DIR}/") if key.endswith(f"/{MODEL_FILE}")]
+        rows = [row for key in keys if (t := store.read_record(key)) is not None for row in t.to_pylist()]
+        chosen = [row for row in rows if dataset is None or dataset in (row["datasets"] or ())]
+        return [_model_record(row) for row in sorted(chosen, key=lambda r: (r["created_at"], r["model_id"]))]
     conn = duckdb.connect(":memory:")
     create_models_view(conn, store)
     query = "SELECT * FROM models"

@@ -23,16 +23,22 @@ import numpy as np
 from autolabel.data.types import Track
 from storage.corrections import Correction, write_correction
 from storage.layout import Store, check_name
+from storage.s3_store import S3Store
 
 NEW_TRACK_RUN_ID = "first-boxes"
 NEW_TRACK_UNIT = "new"
 CLAIMS_DIR = "_claims"
 
 
+def claims_key(dataset: str, sequence: str) -> str:
+    """Where the track numbers claimed by new tracks of one sequence are, relative to the store root."""
+    dataset, sequence = check_name("dataset", dataset), check_name("sequence", sequence)
+    return f"{CLAIMS_DIR}/new-tracks/dataset={dataset}/sequence={sequence}"
+
+
 def claims_dir(store: Store, dataset: str, sequence: str) -> Path:
     """Folder of the track numbers claimed by new tracks of one sequence (one empty folder each)."""
-    folder = f"dataset={check_name('dataset', dataset)}"
-    return store.root / CLAIMS_DIR / "new-tracks" / folder / f"sequence={check_name('sequence', sequence)}"
+    return store.root / claims_key(dataset, sequence)
 
 
 def next_new_track_id(conn: duckdb.DuckDBPyConnection, dataset: str, sequence: str) -> int:
@@ -46,6 +52,13 @@ def next_new_track_id(conn: duckdb.DuckDBPyConnection, dataset: str, sequence: s
 
 def claim_new_track_id(store: Store, conn: duckdb.DuckDBPyConnection, dataset: str, sequence: str) -> int:
     """A track number of run ``first-boxes`` no other new track of the sequence has or will get."""
+    if isinstance(store, S3Store):  # the same claims as objects, each put only if absent
+        prefix = claims_key(dataset, sequence) + "/"
+        taken = [int(name) for info in store.objects.list(prefix) if (name := info.key[len(prefix) :]).isdigit()]
+        track_id = max([next_new_track_id(conn, dataset, sequence), *(n + 1 for n in taken)])
+        while not store.objects.put_if_absent(f"{prefix}{track_id}", b""):
+            track_id += 1  # another save claimed it since the listing
+        return track_id
     folder = claims_dir(store, dataset, sequence)
     folder.mkdir(parents=True, exist_ok=True)
     claimed = [int(entry.name) for entry in folder.iterdir() if entry.name.isdigit()]

@@ -27,11 +27,10 @@ from typing import Any, Literal, get_args
 
 import duckdb
 import pyarrow as pa
-import pyarrow.parquet as pq
 
-from autolabel.atomic_file import create_once
-from storage.atomic import write_parquet, write_parquet_atomic
+from storage.atomic import write_parquet_once
 from storage.layout import SEED_NAME, Store, check_name
+from storage.s3_store import S3Store
 
 RUNS_DIR = "runs"
 METRIC_SCHEMA = pa.schema(
@@ -65,18 +64,21 @@ class RunSequence:
 
 
 def run_dir(store: Store, run_id: str) -> Path:
-    return store.root / RUNS_DIR / f"run={check_name('run id', run_id)}"
+    return store.root / run_key(run_id)
 
 
-def write_run_metrics(store: Store, run_id: str, metrics: Mapping[str, float], round: int | None = None) -> Path:
-    """Record ``metrics`` (name -> finite value) for run ``run_id``, atomically; returns the file."""
+def run_key(run_id: str) -> str:
+    """The folder of run ``run_id``'s records, relative to the store root (storage.layout records)."""
+    return f"{RUNS_DIR}/run={check_name('run id', run_id)}"
+
+
+def write_run_metrics(store: Store, run_id: str, metrics: Mapping[str, float], round: int | None = None) -> str:
+    """Record ``metrics`` (name -> finite value) for run ``run_id``, atomically; returns the record's key."""
     for name, value in metrics.items():
         if not isinstance(name, str) or not name or not math.isfinite(float(value)):
             raise ValueError(f"metric {name!r}: names are non-empty strings, values finite numbers")
     now = datetime.now(UTC)
-    folder = run_dir(store, run_id)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"metrics-{now:%Y%m%dT%H%M%S%f}-{uuid.uuid4().hex[:8]}.parquet"
+    key = f"{run_key(run_id)}/metrics-{now:%Y%m%dT%H%M%S%f}-{uuid.uuid4().hex[:8]}.parquet"
     n = len(metrics)
     table = pa.table(
         {
@@ -87,15 +89,16 @@ def write_run_metrics(store: Store, run_id: str, metrics: Mapping[str, float], r
         },
         schema=METRIC_SCHEMA,
     )
-    write_parquet_atomic(path, table)
-    return path
+    store.write_record(key, table)
+    return key
 
 
 def read_run_metrics(store: Store, run_id: str) -> list[MetricRecord]:
     """Every metric recorded for ``run_id``, oldest first; empty when none was."""
     records = []
-    for path in sorted(run_dir(store, run_id).glob("metrics-*.parquet")):
-        for row in pq.read_table(path).to_pylist():
+    for key in store.list_records(f"{run_key(run_id)}/metrics-"):
+        table = store.read_record(key)
+        for row in table.to_pylist() if table is not None else ():
             records.append(MetricRecord(row["name"], row["value"], row["round"], row["recorded_at"]))
     return sorted(records, key=lambda r: r.recorded_at)
 
@@ -161,16 +164,6 @@ class RunRecord:
     metrics: dict[str, float]
 
 
-def write_parquet_once(path: Path, table: pa.Table) -> bool:
-    """Write ``table`` at ``path`` unless a file is there; False (writing nothing) when one is.
-
-    autolabel.atomic_file.create_once: a temporary file, fsynced, then hard-linked to the final
-    name; the link fails when the name exists, so two writers never both write it and a reader
-    sees the file whole or not at all.
-    """
-    return create_once(path, lambda temporary: write_parquet(temporary, table))
-
-
 def parameters_json(parameters: Mapping[str, Any]) -> str:
     """The canonical JSON of flow parameters (sorted keys; paths and other objects as strings)."""
     return json.dumps(dict(parameters), sort_keys=True, default=str)
@@ -182,13 +175,12 @@ def record_run_start(store: Store, run_id: str, flow: str, parameters: Mapping[s
     A completed run is returned as it is and nothing is written (re-running it must change
     nothing). RunConflict when the run id was first started with another flow or parameters.
     """
-    folder = run_dir(store, run_id)
     encoded = parameters_json(parameters)
     header = {"run_id": [run_id], "flow": [flow], "parameters": [encoded], "created_at": [datetime.now(UTC)]}
-    write_parquet_once(folder / RUN_FILE, pa.table(header, schema=RUN_SCHEMA))
+    store.write_record(f"{run_key(run_id)}/{RUN_FILE}", pa.table(header, schema=RUN_SCHEMA), once=True)
     existing = read_run(store, run_id)
     if existing is None:  # run.parquet was just written: the run can be read
-        raise RuntimeError(f"{folder}: the run record vanished right after it was written")
+        raise RuntimeError(f"run {run_id!r}: the run record vanished right after it was written")
     if existing.flow != flow or parameters_json(existing.parameters) != encoded:
         raise RunConflict(
             f"run id {run_id!r} was started as {existing.flow} with parameters {existing.parameters}; "
@@ -200,18 +192,18 @@ def record_run_start(store: Store, run_id: str, flow: str, parameters: Mapping[s
     return read_run(store, run_id) or existing
 
 
-def record_run_status(store: Store, run_id: str, status: RunStatus, message: str | None = None) -> Path:
-    """Append a status row to a started run; returns the file written."""
-    folder = run_dir(store, run_id)
+def record_run_status(store: Store, run_id: str, status: RunStatus, message: str | None = None) -> str:
+    """Append a status row to a started run; returns the key of the record written."""
+    folder = run_key(run_id)
     if status not in RUN_STATUSES:
         raise ValueError(f"run status {status!r} is not one of {RUN_STATUSES}")
-    if not (folder / RUN_FILE).is_file():
+    if store.read_record(f"{folder}/{RUN_FILE}", columns=["run_id"]) is None:
         raise ValueError(f"run {run_id!r} was never started (no {RUN_FILE} in {folder})")
     now = datetime.now(UTC)
-    path = folder / f"status-{now:%Y%m%dT%H%M%S%f}-{uuid.uuid4().hex[:8]}.parquet"
+    key = f"{folder}/status-{now:%Y%m%dT%H%M%S%f}-{uuid.uuid4().hex[:8]}.parquet"
     row = {"status": [status], "at": [now], "message": [message]}
-    write_parquet_atomic(path, pa.table(row, schema=STATUS_SCHEMA))
-    return path
+    store.write_record(key, pa.table(row, schema=STATUS_SCHEMA))
+    return key
 
 
 def write_run_metrics_once(
@@ -232,7 +224,7 @@ def write_run_metrics_once(
          "recorded_at": [now] * n},
         schema=METRIC_SCHEMA,
     )  # fmt: skip
-    return write_parquet_once(run_dir(store, run_id) / f"metrics-{check_name('step', step)}.parquet", table)
+    return store.write_record(f"{run_key(run_id)}/metrics-{check_name('step', step)}.parquet", table, once=True)
 
 
 def _record(header: dict[str, Any], statuses: list[dict[str, Any]], metrics: dict[str, float]) -> RunRecord:
@@ -255,16 +247,24 @@ def _record(header: dict[str, Any], statuses: list[dict[str, Any]], metrics: dic
 
 def read_run(store: Store, run_id: str) -> RunRecord | None:
     """Run ``run_id`` as recorded, or None when it was never started."""
-    folder = run_dir(store, run_id)
-    if not (folder / RUN_FILE).is_file():
+    folder = run_key(run_id)
+    header = store.read_record(f"{folder}/{RUN_FILE}")
+    if header is None:
         return None
-    header = pq.read_table(folder / RUN_FILE).to_pylist()[0]
-    statuses = [row for path in folder.glob("status-*.parquet") for row in pq.read_table(path).to_pylist()]
-    return _record(header, statuses, latest_metrics(read_run_metrics(store, run_id)))
+    tables = [store.read_record(key) for key in store.list_records(f"{folder}/status-")]
+    statuses = [row for table in tables if table is not None for row in table.to_pylist()]
+    return _record(header.to_pylist()[0], statuses, latest_metrics(read_run_metrics(store, run_id)))
 
 
 def list_runs(store: Store, flow: str | None = None, status: str | None = None) -> list[RunRecord]:
-    """Every recorded run (of ``flow``, in ``status``, when given), oldest first; one DuckDB query."""
+    """Every recorded run (of ``flow``, in ``status``, when given), oldest first; one DuckDB query
+    (on object storage: a listing and a read per run)."""
+    if isinstance(store, S3Store):
+        ids = sorted({key.split("/")[1].removeprefix("run=") for key in store.list_records(f"{RUNS_DIR}/")
+                      if key.endswith(f"/{RUN_FILE}")})  # fmt: skip
+        records = [record for record in (read_run(store, run_id) for run_id in ids) if record is not None]
+        chosen = [r for r in records if flow in (None, r.flow) and status in (None, r.status)]
+        return sorted(chosen, key=lambda r: (r.created_at, r.run_id))
     conn = duckdb.connect(":memory:")
     create_runs_views(conn, store)
     query = "SELECT run_id FROM runs WHERE (? IS NULL OR flow = ?) AND (? IS NULL OR status = ?)"

@@ -13,8 +13,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from storage.connection import read_parquet_sql  # as the views read, so both read alike
+from storage.connection import read_parquet_sql, sql_string  # as the views read, so both read alike
 from storage.layout import TABLE_FILES, Store, check_name
+from storage.s3_store import S3Store
 from storage.unit_health import UnitRef, check_unit, unit_stamp
 
 
@@ -52,5 +53,9 @@ def sequence_table_sql(store: Store, table: str, dataset: str, sequence: str) ->
 
     The table's zero-row seed is always in the list, so a sequence without such files reads as
     no rows with the table's columns (its rows have dataset ``_schema``: filter by dataset).
+    On object storage: the view filtered to the sequence (its pyarrow dataset opens only the
+    sequence's files, storage.s3_views).
     """
+    if isinstance(store, S3Store):
+        return f"(SELECT * FROM {table} WHERE dataset = {sql_string(dataset)} AND sequence = {sql_string(sequence)})"
     return read_parquet_sql([store.seed_path(table), *sequence_table_files(store, table, dataset, sequence)])

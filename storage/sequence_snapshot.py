@@ -10,11 +10,9 @@ keeps recent ones and re-reads a sequence only when a unit appeared, vanished or
 
 from __future__ import annotations
 
-import os
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -23,12 +21,13 @@ import pyarrow.parquet as pq
 from autolabel.data.types import Track
 from storage.corrections import Review, read_review
 from storage.frames import FrameIndex, load_frame_index
-from storage.layout import TABLE_FILES, MissingFromStore, Store
+from storage.layout import TABLE_FILES, MissingFromStore, Store, UnitFiles
+from storage.s3_store import S3Store
 from storage.tracks import _tracks_from_arrow
 from storage.unit_health import raise_damaged_from, raise_if_damaged
 
-UnitKey = tuple[str, int]
-"""(unit name, inode) of one committed unit folder."""
+UnitKey = tuple[str, str]
+"""(unit name, version) of one committed unit (storage.layout.UnitFiles)."""
 _LOAD_ATTEMPTS = 3
 _HEAD_COLUMNS = ["track_id", "category", "source", "run_id", "model_id", "round", "num_boxes"]
 _BOX_COLUMNS = ["track_id", "frame", "x", "y", "z", "w", "l", "h", "yaw", "score", "extras"]
@@ -66,31 +65,23 @@ class SequenceSnapshot:
 
 
 def list_units(store: Store, dataset: str, sequence: str) -> tuple[UnitKey, ...]:
-    """The committed units of a sequence, by name; empty when the sequence has none.
+    """The committed units of a sequence as (name, version); empty when the sequence has none.
 
-    One directory read and no stat: a unit folder never changes once committed, and a replaced
-    one (a re-ingest with replace) is a new folder with a new inode, so (name, inode) says
-    whether a unit is the one read before.
+    A unit never changes once committed, and a replaced one (a re-ingest with replace) is a new
+    folder with a new inode (on S3: a new writer's files), so (name, version) says whether a unit
+    is the one read before.
     """
-    try:
-        entries = list(os.scandir(store.sequence_dir(dataset, sequence)))
-    except (FileNotFoundError, NotADirectoryError):
-        return ()
-    keys = [
-        (entry.name[len("unit=") :], entry.inode())
-        for entry in entries
-        if entry.name.startswith("unit=") and entry.is_dir(follow_symlinks=False)
-    ]
-    return tuple(sorted(keys))
+    return tuple(sorted((name, files.version) for name, files in store.unit_files(dataset, sequence).items()))
 
 
-def _unit_tracks(store: Store, dataset: str, sequence: str, unit: str) -> list[StoredTrack]:
-    folder = store.unit_dir(dataset, sequence, unit)
-    heads_path, boxes_path = folder / TABLE_FILES["tracks"], folder / TABLE_FILES["boxes"]
-    if not heads_path.is_file():
+def _unit_tracks(files: UnitFiles, unit: str) -> list[StoredTrack]:
+    if TABLE_FILES["tracks"] not in files.names:
         return []
-    heads = pq.read_table(heads_path, columns=_HEAD_COLUMNS).sort_by([("track_id", "ascending")])
-    boxes = pq.read_table(boxes_path, columns=_BOX_COLUMNS).sort_by([("track_id", "ascending"), ("frame", "ascending")])
+    folder, fs = files.folder, files.filesystem
+    heads = pq.read_table(files.path(TABLE_FILES["tracks"]), columns=_HEAD_COLUMNS, filesystem=fs)
+    heads = heads.sort_by([("track_id", "ascending")])
+    boxes = pq.read_table(files.path(TABLE_FILES["boxes"]), columns=_BOX_COLUMNS, filesystem=fs)
+    boxes = boxes.sort_by([("track_id", "ascending"), ("frame", "ascending")])
     counts = heads.column("num_boxes").to_numpy()
     if int(counts.sum()) != boxes.num_rows:
         raise RuntimeError(f"{folder}: tracks and boxes tables disagree; the store is damaged")
@@ -98,11 +89,11 @@ def _unit_tracks(store: Store, dataset: str, sequence: str, unit: str) -> list[S
         _check_boxes_follow_heads(folder, heads, boxes, counts)
     tracks = _tracks_from_arrow(heads, boxes, counts)
     rounds = heads.column("round").to_pylist()
-    review = read_review(folder)
+    review = read_review(files)
     return [StoredTrack(unit, r, t, review) for r, t in zip(rounds, tracks, strict=True)]
 
 
-def _check_boxes_follow_heads(folder: Path, heads: pa.Table, boxes: pa.Table, counts: np.ndarray) -> None:
+def _check_boxes_follow_heads(folder: str, heads: pa.Table, boxes: pa.Table, counts: np.ndarray) -> None:
     expected = np.repeat(heads.column("track_id").to_numpy(), counts)
     if not np.array_equal(expected, boxes.column("track_id").to_numpy()):
         raise RuntimeError(f"{folder}: boxes name tracks that tracks.parquet does not count; damaged store")
@@ -136,17 +127,22 @@ def _read_units(
     known: dict[UnitKey, tuple[StoredTrack, ...]],
 ) -> SequenceSnapshot:
     # A damaged unit answers UnitDamaged (naming it) instead of whatever its reader would raise.
-    raise_if_damaged(store, dataset, sequence, [name for name, _ in key])
+    if not isinstance(store, S3Store):  # on S3 a unit is checked against its manifest when read
+        raise_if_damaged(store, dataset, sequence, [name for name, _ in key])
     frames = load_frame_index(store, dataset, sequence)
+    listed = store.unit_files(dataset, sequence)
     by_unit = {}
     for unit_key in key:
+        name, version = unit_key
         try:
-            by_unit[unit_key] = (
-                known[unit_key] if unit_key in known else tuple(_unit_tracks(store, dataset, sequence, unit_key[0]))
-            )
+            if unit_key not in known and (name not in listed or listed[name].version != version):
+                raise FileNotFoundError(f"unit {dataset}:{sequence}:{name} was replaced while read")
+            by_unit[unit_key] = known[unit_key] if unit_key in known else tuple(_unit_tracks(listed[name], name))
         except FileNotFoundError:
             raise  # replaced while read: load_snapshot reads again
         except (pa.ArrowException, OSError) as error:  # a damaged page: the quick check passes it
+            if isinstance(store, S3Store):
+                raise
             raise_damaged_from(store, dataset, sequence, unit_key[0], error)
     tracks = tuple(stored for unit_key in key for stored in by_unit[unit_key])
     return SequenceSnapshot(dataset, sequence, key, frames, tracks, by_unit)

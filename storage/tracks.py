@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow as pa
 
 from autolabel.data.types import BoxSource, Track
-from storage.atomic import UnitExists, commit_unit, remove_stale_staging, staged_folder, write_parquet
+from storage.atomic import UnitExists, remove_stale_staging, staged_folder, write_parquet
 from storage.frames import load_frame_index
 from storage.layout import BOX_SCHEMA, TRACK_SCHEMA, Store, check_name, run_unit
 
@@ -141,14 +141,13 @@ def write_tracks(
                 f"track {track.track_id}: frames {track.frames[0]}..{track.frames[-1]} outside "
                 f"{dataset}/{sequence}'s {len(frames)} frames"
             )
-    final = store.unit_dir(dataset, sequence, unit)
-    if final.exists():
+    if store.has_unit(dataset, sequence, unit):
         return False
     remove_stale_staging(store.staging_dir)
     with staged_folder(store.staging_dir) as folder:
         write_track_files(folder, tracks, source=source, run_id=run_id, model_id=model_id, round=round)
         try:
-            commit_unit(folder, final)
+            store.commit_staged(folder, dataset, sequence, unit)
         except UnitExists:
             return False
     return True

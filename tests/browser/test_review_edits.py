@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import storage.tracks as tracks_module
+import storage.layout as layout_module  # Store.commit_staged commits through its commit_unit
 from autolabel.data.types import Track
 from storage.tracks import write_tracks
 from tests.browser.conftest import CAR_B, SCREENSHOTS, SIDE_SCORES, Served
@@ -40,7 +40,7 @@ def test_the_page_reads_only_committed_units_while_a_run_is_being_written(
     (dead / "boxes.parquet").write_bytes(b"PAR1\x15\x04")
     # A writer of run r2 paused after staging its files, before the one rename that commits them.
     staged, may_commit = threading.Event(), threading.Event()
-    real_commit = tracks_module.commit_unit
+    real_commit = layout_module.commit_unit
 
     def commit_when_allowed(folder: Path, final: Path) -> None:
         staged.set()
@@ -48,7 +48,7 @@ def test_the_page_reads_only_committed_units_while_a_run_is_being_written(
             raise TimeoutError("the test never let the writer commit")
         real_commit(folder, final)
 
-    monkeypatch.setattr(tracks_module, "commit_unit", commit_when_allowed)
+    monkeypatch.setattr(layout_module, "commit_unit", commit_when_allowed)
     scores = np.full(3, NEW_RUN_SCORE)
     track = Track(1, "Car", np.arange(3), np.tile(CAR_B, (3, 1)), scores=scores)
     written: list[bool] = []

@@ -99,3 +99,28 @@ def test_store_compact_writes_once_and_replaces_a_damaged_index(kitti_layout_roo
     blocked = run("store", "compact", "--store", str(store))
     assert blocked.exit_code == 2 and "the index could not be written" in blocked.stderr
     assert "Traceback" not in blocked.output
+
+
+def test_store_check_and_quarantine_on_object_storage(kitti_layout_root: Path, tmp_path: Path, s3_url: str) -> None:
+    src = small_kitti_root(kitti_layout_root, tmp_path / "kitti")
+    ingest = ("ingest", "--no-progress", "--format", "kitti", "--src", str(src), "--dataset", "k", "--store", s3_url)
+    first = run(*ingest)
+    assert first.exit_code == 0 and "1 written" in first.stdout and s3_url in first.stdout
+    clean = run("store", "check", "--store", s3_url)
+    assert (clean.exit_code, clean.stdout) == (0, "store ok: 1 units, none damaged\n")
+    store = open_store(s3_url)
+    manifest = store.manifest("k", "0000", "ingest")  # type: ignore[attr-defined]
+    points = manifest.file("points.bin")
+    data = bytearray(store.objects.get(points.key))  # type: ignore[attr-defined]
+    data[10] ^= 0xFF  # same size, other bytes: only the checksum tells
+    store.objects.put(points.key, bytes(data))  # type: ignore[attr-defined]
+    damaged = run("store", "check", "--store", s3_url)
+    assert damaged.exit_code == 1
+    assert damaged.stdout.splitlines()[0] == "k:0000:ingest: points.bin: its bytes are not the ones committed (SHA-256)"
+    moved = run("store", "check", "--quarantine", "--store", s3_url)
+    assert moved.exit_code == 0 and "moved 1 damaged units" in moved.stdout
+    assert run("store", "check", "--store", s3_url).stdout == "store ok: 0 units, none damaged\n"
+    again = run(*ingest)
+    assert again.exit_code == 0 and "1 written" in again.stdout
+    compact = run("store", "compact", "--store", s3_url)
+    assert compact.exit_code == 2 and "has no compacted index" in compact.stderr

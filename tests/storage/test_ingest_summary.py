@@ -57,7 +57,7 @@ def test_a_first_ingest_reports_each_sequence_written_with_its_counts_and_the_to
     assert a == SequenceSummary("a", "written", 8, (1, 5, 6), (3, 4), 115, 17, None, 2, 5)
     assert b == SequenceSummary("b", "written", 3, (), (), 60, 0, 4, 0, 0)
     assert (summary.dataset, summary.source_format, summary.src, summary.store_root) == ("ds", "synthetic", SRC,
-                                                                                         store.root)
+                                                                                         str(store.root))
     assert [summary.count(s) for s in ("written", "replaced", "unchanged")] == [2, 0, 0]
     assert (summary.num_frames, summary.num_missing, summary.num_empty) == (11, 3, 2)
     assert (summary.num_points, summary.dropped_nonfinite, summary.num_boxes) == (175, 17, 5)

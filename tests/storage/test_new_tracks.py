@@ -14,15 +14,17 @@ from storage.connection import connect
 from storage.corrections import Correction
 from storage.ingest import ingest_sources
 from storage.layout import Store, open_store
+from storage.s3_store import S3Store
 from storage.tracks import read_tracks
 from tests.storage.samples import random_frame, synthetic_source
 
 BOX = np.array([[10.0, 3.0, -0.9, 1.7, 4.2, 1.5, 0.6]])
 
 
-@pytest.fixture()
-def store(tmp_path: Path) -> Store:
-    store = open_store(tmp_path / "store")
+@pytest.fixture(params=["local", "s3"])
+def store(tmp_path: Path, request: pytest.FixtureRequest) -> Store:
+    """The store on disk, and on a real S3 endpoint (claims are objects put only if absent there)."""
+    store = open_store(tmp_path / "store" if request.param == "local" else request.getfixturevalue("s3_url"))
     sources = [synthetic_source("s", [random_frame(i, 10) for i in range(4)])]
     ingest_sources(store, "d", "synthetic", Path("/s"), sources, progress=False)
     return store
@@ -43,7 +45,11 @@ def test_a_claim_whose_write_failed_is_skipped_not_reused(store: Store) -> None:
     with pytest.raises(ValueError, match="frames must lie in 0..3"):
         new_tracks.write_new_track(store, connect(store), "d", "s", "Car", np.array([9]), BOX, reviewer="a")
     assert _save(store, "a").track.track_id == 2
-    assert sorted(p.name for p in new_tracks.claims_dir(store, "d", "s").iterdir()) == ["1", "2"]
+    if isinstance(store, S3Store):
+        claimed = [info.key.rsplit("/", 1)[1] for info in store.objects.list(new_tracks.claims_key("d", "s") + "/")]
+    else:
+        claimed = [p.name for p in new_tracks.claims_dir(store, "d", "s").iterdir()]
+    assert sorted(claimed) == ["1", "2"]
 
 
 def test_two_saves_racing_on_one_sequence_get_distinct_numbers(store: Store, monkeypatch: pytest.MonkeyPatch) -> None:
