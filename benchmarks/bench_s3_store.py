@@ -2,10 +2,12 @@
 
 The same store is written twice by the product's writers (``--sequences`` sequences of
 ``--frames`` sweeps of ``--points`` points, ``--tracks`` ground-truth tracks and one run of as many
-scored tracks each): into a folder and into a fresh bucket on a ThreadedMotoServer in this process.
+scored tracks each): into a folder and into a fresh bucket of moto's server, started in its own
+process on a loopback port.
 The real app (api.main.create_app) serves each through fastapi's TestClient. Per store: the
 ingest wall time, and per route the first request (cold) and the median of ``--repeats`` more
-(warm, each on another frame or sequence where the route names one); the last column is S3 / local.
+(each on another frame or sequence where the route names one: for the track page and the
+sequence's review queue each is that sequence's first read); the last column is S3 / local.
 
     .venv/bin/python benchmarks/bench_s3_store.py [--sequences 20 --frames 50 --points 20000 --repeats 15]
 
@@ -103,25 +105,36 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/s3_store.json"))
     args = parser.parse_args()
 
-    import logging
+    import socket
+    import subprocess
+    import sys
 
     import boto3
-    from moto.server import ThreadedMotoServer
 
-    logging.getLogger("werkzeug").setLevel(logging.WARNING)
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    host, port = server.get_host_and_port()
-    os.environ.update(AWS_ENDPOINT_URL=f"http://{host}:{port}", AWS_ACCESS_KEY_ID="bench",
+    with socket.socket() as probe:  # a free port for the endpoint
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    # moto's server in its own process, as an endpoint is: in this one it would share the GIL with the app.
+    server = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    os.environ.update(AWS_ENDPOINT_URL=f"http://127.0.0.1:{port}", AWS_ACCESS_KEY_ID="bench",
                       AWS_SECRET_ACCESS_KEY="bench", AWS_DEFAULT_REGION="us-east-1")  # fmt: skip
-    boto3.client("s3").create_bucket(Bucket="bench")
     results = {}
     try:
+        for attempt in range(100):
+            try:
+                boto3.client("s3").create_bucket(Bucket="bench")
+                break
+            except Exception:  # not listening yet
+                if attempt == 99:
+                    raise
+                time.sleep(0.1)
         for name, root in (("local", Path(tempfile.mkdtemp()) / "store"), ("s3", "s3://bench/store")):
             store, ingest_s = build(root, args)
             results[name] = {"ingest_s": ingest_s, "routes": timed_routes(store, args)}
     finally:
-        server.stop()
+        server.terminate()
+        server.wait(timeout=30)
     size = args.sequences * args.frames * args.points * 16 / 1e6
     print(f"{args.sequences} sequences x {args.frames} frames x {args.points} points ({size:.0f} MB of points), "
           f"{args.repeats} warm requests per route")  # fmt: skip

@@ -21,7 +21,6 @@ from datetime import UTC, datetime
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from autolabel.data.types import Track
 from storage.atomic import remove_stale_staging, staged_folder, write_parquet
@@ -127,7 +126,7 @@ def read_review(unit: UnitFiles) -> Review | None:
     """The review row of a committed review unit; None for other units."""
     if REVIEW_FILE not in unit.names:
         return None
-    row = pq.read_table(unit.path(REVIEW_FILE), filesystem=unit.filesystem).to_pylist()[0]
+    row = unit.read_table(REVIEW_FILE).to_pylist()[0]
     return Review(
         reviewer=row["reviewer"],
         reviewed_at=row["reviewed_at"],

@@ -9,6 +9,7 @@ import duckdb
 
 from storage.connection import sql_string
 from storage.layout import INGEST_UNIT, SEED_NAME, MissingFromStore, Store
+from storage.s3_store import S3Store
 from storage.sequence_files import healthy_units, sequence_table_sql
 from storage.store_index import files_sql, freshness, index_failed, load_index
 
@@ -67,11 +68,31 @@ def list_datasets(conn: duckdb.DuckDBPyConnection, *, store: Store | None = None
     store: read the store's compacted index (storage.store_index) for the sequences it covers as
     they are and only the other sequences' own folders, so the cost barely grows with the store;
     without one, or when the store has no readable index, the store's views (every unit's files).
+    On object storage: the commit manifests, which carry each ingest unit's counts.
     """
-    rows = _indexed_datasets(conn, store) if store is not None else None
+    if isinstance(store, S3Store):
+        rows = _manifest_datasets(store)
+    else:
+        rows = _indexed_datasets(conn, store) if store is not None else None
     if rows is None:
         rows = conn.execute(_DATASETS.format(rows="sequences WHERE unit = ?"), [INGEST_UNIT]).fetchall()
     return [DatasetInfo(name, int(n), int(frames), int(points)) for name, n, frames, points in rows]
+
+
+def _manifest_datasets(store: S3Store) -> list[tuple] | None:
+    """list_datasets' rows from the commit manifests of the ingest units (one LIST; manifests are
+    cached); None when one predates the counts in manifests (then: the views)."""
+    totals: dict[str, list[int]] = {}
+    for manifest in store.manifests():
+        if manifest.unit != INGEST_UNIT or manifest.dataset == SEED_NAME:
+            continue
+        if manifest.frames_points is None:
+            return None
+        row = totals.setdefault(manifest.dataset, [0, 0, 0])
+        row[0] += 1
+        row[1] += manifest.frames_points[0]
+        row[2] += manifest.frames_points[1]
+    return [(name, *totals[name]) for name in sorted(totals)]
 
 
 def _indexed_datasets(conn: duckdb.DuckDBPyConnection, store: Store) -> list[tuple] | None:

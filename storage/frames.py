@@ -175,7 +175,7 @@ def _remote_index(store: S3Store, dataset: str, sequence: str) -> FrameIndex:
     if cached is not None and cached[1].remote is not None and cached[1].remote.version == files.version:
         index = cached[1]
     else:
-        table = pq.read_table(files.path("frames.parquet"), filesystem=files.filesystem)
+        table = files.read_table("frames.parquet")
         index = _index_from_table(table, Path(files.folder), files)
     with _REMOTE_LOCK:  # API threads share the cache
         _REMOTE_INDEXES[name] = (time.monotonic(), index)

@@ -23,7 +23,6 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from autolabel.data.kitti import list_kitti_sequences, read_kitti_sequence
@@ -111,9 +110,8 @@ def write_sequence_unit(folder: Path, source: SourceSequence, on_frame: Callable
 def committed_summary(store: Store, dataset: str, name: str) -> SequenceSummary:
     """The summary of an already committed ingest unit (status "unchanged")."""
     unit = store.unit_files(dataset, name)[INGEST_UNIT]
-    fs = unit.filesystem
-    sequence = pq.read_table(unit.path("sequence.parquet"), filesystem=fs).to_pylist()[0]
-    frames = pq.read_table(unit.path("frames.parquet"), columns=["frame", "missing", "num_points"], filesystem=fs)
+    sequence = unit.read_table("sequence.parquet").to_pylist()[0]
+    frames = unit.read_table("frames.parquet", columns=["frame", "missing", "num_points"])
     missing = frames.column("missing").to_pylist()
     counts = frames.column("num_points").to_pylist()
     indices = frames.column("frame").to_pylist()
@@ -126,8 +124,8 @@ def committed_summary(store: Store, dataset: str, name: str) -> SequenceSummary:
         num_points=sequence["num_points"],
         dropped_nonfinite=sequence["dropped_nonfinite"],
         dropped_zero=sequence["dropped_zero"],
-        num_tracks=pq.read_metadata(unit.path("tracks.parquet"), filesystem=fs).num_rows,
-        num_boxes=pq.read_metadata(unit.path("boxes.parquet"), filesystem=fs).num_rows,
+        num_tracks=unit.num_rows("tracks.parquet"),
+        num_boxes=unit.num_rows("boxes.parquet"),
     )
 
 
@@ -212,7 +210,7 @@ def _committed_fingerprint(store: Store, dataset: str, source: SourceSequence) -
             "ingest again with replace (--replace) to repair it, or run autolabel store check --quarantine",
         )
     unit = store.unit_files(dataset, source.name)[INGEST_UNIT]
-    table = pq.read_table(unit.path("sequence.parquet"), columns=["fingerprint"], filesystem=unit.filesystem)
+    table = unit.read_table("sequence.parquet", columns=["fingerprint"])
     return table.column(0)[0].as_py()
 
 

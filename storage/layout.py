@@ -163,8 +163,8 @@ class UnitFiles:
 
     filesystem / folder: a pyarrow filesystem and the unit's folder in it; version: changes
     when the unit is replaced (the folder's inode locally, the writer's id on S3); names: its files;
-    read_range: read (file name, byte offset, size) in one request where the store has a cheaper
-    way than opening the file (S3: one ranged GET, no HEAD); None: open it on ``filesystem``.
+    read_range: read (file name, byte offset, size; -1: to the end) in one request where the store
+    has a cheaper way than opening the file (S3: one GET, no HEAD); None: open it on ``filesystem``.
     """
 
     filesystem: pafs.FileSystem
@@ -175,6 +175,19 @@ class UnitFiles:
 
     def path(self, name: str) -> str:
         return f"{self.folder}/{name}"
+
+    def read_table(self, name: str, columns: list[str] | None = None) -> pa.Table:
+        """Parquet file ``name`` (those columns). On S3 the file is fetched whole in one GET (the
+        store's tables are small): three requests fewer than opening it (HEAD, footer, data)."""
+        if self.read_range is not None:
+            return pq.read_table(pa.BufferReader(self.read_range(name, 0, -1)), columns=columns)
+        return pq.read_table(self.path(name), columns=columns, filesystem=self.filesystem)
+
+    def num_rows(self, name: str) -> int:
+        """The row count of Parquet file ``name`` (its footer only, locally)."""
+        if self.read_range is not None:
+            return self.read_table(name, columns=[]).num_rows
+        return pq.read_metadata(self.path(name), filesystem=self.filesystem).num_rows
 
     def read_bytes_at(self, name: str, offset: int, size: int) -> bytes:
         """``size`` bytes of file ``name`` from ``offset`` (fewer at its end)."""

@@ -37,7 +37,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from storage.atomic import UnitExists
-from storage.layout import Store, UnitFiles
+from storage.layout import TABLE_FILES, Store, UnitFiles
 from storage.lease import DEFAULT_LEASE_POLICY, LeasePolicy, host_id, pid_alive
 from storage.object_store import ObjectStore, normalise_s3_url
 
@@ -72,6 +72,9 @@ class Manifest:
     writer: str
     files: tuple[ManifestFile, ...]
     committed_at: float  # Unix seconds
+    frames_points: tuple[int, int] | None = None
+    """An ingest unit's frame and point counts (its sequence.parquet's), so that ``/datasets`` sums
+    the manifests instead of reading a file per sequence; None for other units."""
 
     def file(self, name: str) -> ManifestFile | None:
         return next((f for f in self.files if f.name == name), None)
@@ -79,13 +82,15 @@ class Manifest:
     def to_json(self) -> bytes:
         body = {k: getattr(self, k) for k in ("dataset", "sequence", "unit", "writer", "committed_at")}
         body["files"] = [vars(f) for f in self.files]
+        body["frames_points"] = list(self.frames_points) if self.frames_points is not None else None
         return json.dumps(body, indent=1).encode()
 
     @classmethod
     def from_json(cls, data: bytes) -> Manifest:
         body = json.loads(data)
         files = tuple(ManifestFile(**f) for f in body.pop("files"))
-        return cls(files=files, **body)
+        counts = body.pop("frames_points", None)
+        return cls(files=files, frames_points=tuple(counts) if counts is not None else None, **body)
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,6 +141,8 @@ class S3Store(Store):
         keys = {f.name: f.key for f in manifest.files}
 
         def read_range(name: str, offset: int, size: int) -> bytes:
+            if offset == 0 and size < 0:
+                return self.objects.get(keys[name])
             return self.objects.get_range(keys[name], offset, size)
 
         return UnitFiles(self.objects.filesystem, folder, manifest.writer, frozenset(keys), read_range)
@@ -214,7 +221,7 @@ class S3Store(Store):
                 self.objects.put(base + name, data)
                 uploaded.append(base + name)
                 files.append(ManifestFile(name, base + name, len(data), hashlib.sha256(data).hexdigest()))
-            manifest = Manifest(dataset, sequence, unit, writer, tuple(files), time.time())
+            manifest = Manifest(dataset, sequence, unit, writer, tuple(files), time.time(), _frames_points(staged))
             key, body = manifest_key(dataset, sequence, unit), manifest.to_json()
             committed = (
                 self.objects.put_if_absent(key, body)
@@ -279,6 +286,15 @@ class S3Store(Store):
             self.objects.delete([info.key])
             removed.append(writer)
         return removed
+
+
+def _frames_points(staged: Path) -> tuple[int, int] | None:
+    """(num_frames, num_points) of a staged ingest unit; None for a unit without sequence.parquet."""
+    path = staged / TABLE_FILES["sequences"]
+    if not path.is_file():
+        return None
+    row = pq.read_table(path, columns=["num_frames", "num_points"]).to_pylist()[0]
+    return int(row["num_frames"]), int(row["num_points"])
 
 
 def open_s3_store(url: str, scratch: Path | None = None) -> S3Store:

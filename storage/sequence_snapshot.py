@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from autolabel.data.types import Track
 from storage.corrections import Review, read_review
@@ -77,10 +76,10 @@ def list_units(store: Store, dataset: str, sequence: str) -> tuple[UnitKey, ...]
 def _unit_tracks(files: UnitFiles, unit: str) -> list[StoredTrack]:
     if TABLE_FILES["tracks"] not in files.names:
         return []
-    folder, fs = files.folder, files.filesystem
-    heads = pq.read_table(files.path(TABLE_FILES["tracks"]), columns=_HEAD_COLUMNS, filesystem=fs)
+    folder = files.folder
+    heads = files.read_table(TABLE_FILES["tracks"], columns=_HEAD_COLUMNS)
     heads = heads.sort_by([("track_id", "ascending")])
-    boxes = pq.read_table(files.path(TABLE_FILES["boxes"]), columns=_BOX_COLUMNS, filesystem=fs)
+    boxes = files.read_table(TABLE_FILES["boxes"], columns=_BOX_COLUMNS)
     boxes = boxes.sort_by([("track_id", "ascending"), ("frame", "ascending")])
     counts = heads.column("num_boxes").to_numpy()
     if int(counts.sum()) != boxes.num_rows:

@@ -79,6 +79,8 @@ def test_the_manifest_names_every_file_with_its_size_and_checksum(s3_url: str) -
         assert objects[entry.key] == entry.size
         assert hashlib.sha256(store.objects.get(entry.key)).hexdigest() == entry.sha256
     assert store.objects.list(LEASES_PREFIX) == []  # the writer's lease went with it
+    assert manifest.frames_points == (8, sum(200 + 10 * i for i in range(8)))  # what /datasets sums
+    assert store.manifest("d", "s", "run-r1").frames_points is None
 
 
 def test_views_see_a_commit_only_when_its_manifest_is_written(s3_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
