@@ -19,11 +19,12 @@ import typer
 
 from storage.layout import DEFAULT_STORE_ROOT, open_store
 from storage.object_store import is_s3_url
-from storage.s3_store import QUARANTINE_PREFIX, S3Store, open_s3_store
+from storage.s3_store import QUARANTINE_PREFIX, open_s3_store
 from storage.s3_views import check_s3_store, quarantine_s3_units
 from storage.store_check import check_store, quarantine
 from storage.store_compaction import compact as compact_index
 from storage.store_index import index_generations, load_index
+from storage.unit_health import UnitProblem
 
 
 def check(
@@ -35,38 +36,31 @@ def check(
     ),
 ) -> None:
     """Check every committed unit of the store; exit 1 and list the damaged ones."""
-    if is_s3_url(store_root):
-        _check_s3(open_s3_store(str(store_root)), move_aside)
-        return
-    if not store_root.is_dir():
-        typer.echo(f"error: {store_root}: no store here (not a folder)", err=True)
-        raise typer.Exit(code=2)
-    store = open_store(store_root)
-    report = check_store(store, deep=True)
+    if is_s3_url(store_root):  # every object against its manifest's size and SHA-256
+        remote = open_s3_store(str(store_root))
+        report = check_s3_store(remote, deep=True)
+
+        def move(problems: tuple[UnitProblem, ...]) -> tuple[int, str]:
+            return len(quarantine_s3_units(remote, problems)), f"{remote.location}/{QUARANTINE_PREFIX}"
+
+    else:
+        if not store_root.is_dir():
+            typer.echo(f"error: {store_root}: no store here (not a folder)", err=True)
+            raise typer.Exit(code=2)
+        store = open_store(store_root)
+        report = check_store(store, deep=True)
+
+        def move(problems: tuple[UnitProblem, ...]) -> tuple[int, str]:
+            return len(quarantine(store, problems)), str(store.quarantine_dir)
+
     for problem in report.problems:
         typer.echo(problem.describe())
     if not report.problems:
         typer.echo(f"store ok: {len(report.listing)} units, none damaged")
         return
     if move_aside:
-        moved = quarantine(store, report.problems)
-        typer.echo(f"moved {len(moved)} damaged units to {store.quarantine_dir}; re-run their ingest or run to repair")
-        return
-    typer.echo(f"{len(report.problems)} of {len(report.listing)} units damaged (--quarantine moves them aside)")
-    raise typer.Exit(code=1)
-
-
-def _check_s3(store: S3Store, move_aside: bool) -> None:
-    """``store check`` of a store on object storage: every object against its manifest's size and SHA-256."""
-    report = check_s3_store(store, deep=True)
-    for problem in report.problems:
-        typer.echo(problem.describe())
-    if not report.problems:
-        typer.echo(f"store ok: {len(report.listing)} units, none damaged")
-        return
-    if move_aside:
-        moved = quarantine_s3_units(store, report.problems)
-        typer.echo(f"moved {len(moved)} damaged units' commits to {store.location}/{QUARANTINE_PREFIX}")
+        moved, where = move(report.problems)
+        typer.echo(f"moved {moved} damaged units to {where}; re-run their ingest or run to repair")
         return
     typer.echo(f"{len(report.problems)} of {len(report.listing)} units damaged (--quarantine moves them aside)")
     raise typer.Exit(code=1)
