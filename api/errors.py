@@ -30,6 +30,7 @@ from pydantic import BaseModel, Field
 from api.auth import refusal
 from autolabel.errors import InputError
 from storage.layout import MissingFromStore, UnitDamaged
+from storage.object_store import ObjectStoreError
 
 logger = logging.getLogger(__name__)
 
@@ -144,6 +145,11 @@ def install_error_handlers(app: FastAPI) -> None:
             await run_in_threadpool(views.query_failed, error)
         return _error(503, "the store changed while it was read; try again", {"Retry-After": "1"})
 
+    async def object_storage(_: Request, error: Exception) -> JSONResponse:
+        # The store on S3 cannot be reached or refused a request: the endpoint is the operator's business.
+        logger.warning("%s", error)
+        return _error(503, "the store's object storage cannot be reached; try again", {"Retry-After": "5"})
+
     async def store_read(request: Request, error: Exception) -> JSONResponse:
         # DuckDB reports a damaged page as its base Error; its subclasses (binder, catalog, ...) are bugs.
         if type(error) is not duckdb.Error:
@@ -163,6 +169,7 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(UnitDamaged, damaged)
     app.add_exception_handler(duckdb.InvalidInputException, store_io)  # a file damaged mid-query
     app.add_exception_handler(duckdb.Error, store_read)  # a damaged page
+    app.add_exception_handler(ObjectStoreError, object_storage)
     # Last, so it wraps every handler above (and any added to this list later).
     for error_type, handler in list(app.exception_handlers.items()):
         app.exception_handlers[error_type] = _without_server_paths(handler)

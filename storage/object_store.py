@@ -85,7 +85,9 @@ class ObjectStore:
         from botocore.config import Config
 
         # Retries with backoff: a loaded endpoint throttles, which must not fail a commit.
-        config = Config(retries={"max_attempts": 5, "mode": "standard"}, max_pool_connections=16)
+        config = Config(
+            retries={"max_attempts": 4, "mode": "standard"}, connect_timeout=3, read_timeout=60, max_pool_connections=16
+        )
         return boto3.client("s3", endpoint_url=self.endpoint_url, region_name=self.region, config=config)
 
     @cached_property
@@ -111,7 +113,7 @@ class ObjectStore:
 
     def put_if_absent(self, key: str, data: bytes) -> bool:
         """Write object ``key`` only if none exists; False (nothing written) when one does."""
-        from botocore.exceptions import ClientError
+        from botocore.exceptions import BotoCoreError, ClientError
 
         try:
             self.client.put_object(Bucket=self.bucket, Key=self.full_key(key), Body=data, IfNoneMatch="*")
@@ -120,12 +122,14 @@ class ObjectStore:
             if code in ("PreconditionFailed", "ConditionalRequestConflict", "412"):
                 return False
             raise self._fail("writing", key, error) from error
+        except BotoCoreError as error:  # the endpoint cannot be reached, a timeout, ...
+            raise self._fail("writing", key, error) from error
         return True
 
     def put_if_match(self, key: str, data: bytes, etag: str) -> bool:
         """Replace object ``key`` only if it is still the one with ETag ``etag``; False (nothing written)
         when another writer replaced or deleted it since."""
-        from botocore.exceptions import ClientError
+        from botocore.exceptions import BotoCoreError, ClientError
 
         try:
             self.client.put_object(Bucket=self.bucket, Key=self.full_key(key), Body=data, IfMatch=etag)
@@ -134,11 +138,13 @@ class ObjectStore:
             if code in ("PreconditionFailed", "ConditionalRequestConflict", "NoSuchKey", "412", "404"):
                 return False
             raise self._fail("writing", key, error) from error
+        except BotoCoreError as error:
+            raise self._fail("writing", key, error) from error
         return True
 
     def get(self, key: str) -> bytes:
         """The bytes of object ``key``; FileNotFoundError when there is none."""
-        from botocore.exceptions import ClientError
+        from botocore.exceptions import BotoCoreError, ClientError
 
         try:
             return self.client.get_object(Bucket=self.bucket, Key=self.full_key(key))["Body"].read()
@@ -146,10 +152,12 @@ class ObjectStore:
             if error.response.get("Error", {}).get("Code") in ("NoSuchKey", "404"):
                 raise FileNotFoundError(f"s3://{self.bucket}/{self.full_key(key)}") from error
             raise self._fail("reading", key, error) from error
+        except BotoCoreError as error:
+            raise self._fail("reading", key, error) from error
 
     def get_range(self, key: str, offset: int, size: int) -> bytes:
         """``size`` bytes of object ``key`` from byte ``offset`` (one ranged GET); fewer at its end."""
-        from botocore.exceptions import ClientError
+        from botocore.exceptions import BotoCoreError, ClientError
 
         if size <= 0:
             return b""
@@ -161,6 +169,8 @@ class ObjectStore:
         except ClientError as error:
             if error.response.get("Error", {}).get("Code") in ("NoSuchKey", "404"):
                 raise FileNotFoundError(f"s3://{self.bucket}/{self.full_key(key)}") from error
+            raise self._fail("reading", key, error) from error
+        except BotoCoreError as error:
             raise self._fail("reading", key, error) from error
 
     def list(self, prefix: str) -> list[ObjectInfo]:

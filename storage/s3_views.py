@@ -138,7 +138,12 @@ class S3StoreViews:
         # from being reused by a new cursor that has nothing registered.
         self._attached: dict[int, tuple[duckdb.DuckDBPyConnection, int]] = {}
         with self._lock:
-            self._rebuild(self.store.manifests(), problems=())
+            try:
+                self._rebuild(self.store.manifests(), problems=())
+            except OSError as error:  # the endpoint is down: serve (503s) and list again on the next refresh
+                logger.warning("the store on %s cannot be listed: %s", self.store.location, error)
+                self._rebuild([], problems=())
+                self._listed_at = -float("inf")
         if check_in_background:
             threading.Thread(target=self._check_everything, name="s3-store-check", daemon=True).start()
         else:

@@ -108,3 +108,17 @@ def test_a_damaged_object_is_reported_by_ready_and_left_out(env: ApiEnv) -> None
     assert ready.json()["status"] == "degraded" and ready.json()["damaged"][0]["unit"] == "synth:s1:run-r2"
     queue = env.client.get("/review-queue?category=Van&limit=4", headers=env.read)
     assert queue.status_code == 200 and queue.json()["items"] == []
+
+
+def test_an_unreachable_endpoint_is_503_and_the_service_stays_up(s3_url: str, tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    store = build_store(s3_url)
+    _, key = create_key(store, "read", "reader")
+    monkeypatch.setenv("AWS_ENDPOINT_URL", "http://127.0.0.1:9")  # nothing listens there
+    client = TestClient(create_app(Settings(store_root=s3_url, data_roots=(tmp_path,))), raise_server_exceptions=False)
+    assert client.get("/health").status_code == 200
+    for url in ("/datasets", "/sequences/synth:s1/tracks"):
+        response = client.get(url, headers={"Authorization": f"Bearer {key}"})
+        assert response.status_code == 503, response.text
+        assert response.json()["detail"] == "the store's object storage cannot be reached; try again"
+        assert "127.0.0.1" not in response.text
