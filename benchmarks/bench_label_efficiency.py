@@ -1,30 +1,28 @@
 """Label efficiency and ablation of SEMIM on the simulated benchmark (the paper's 'KITTI Cars with
-different label ratios' table and its SEMIM ablation), `cpu` preset.
+different label ratios' table and its SEMIM ablation), `cpu` preset, over several training seeds.
 
-Training sequences and test sequences are simulated with different seeds. At each label ratio
-the first ceil(ratio * N) training sequences keep their labels and the others keep only each
-object's first box. Every model tracks every test Car from its first box (OPE Success /
-Precision).
+Training sequences and test sequences are simulated with different seeds (the data split is fixed;
+``--seeds`` are training seeds: weights, pair order, augmentation). At each label ratio the first
+ceil(ratio * N) training sequences keep their labels and the others keep only each object's first
+box. Every model tracks every test Car from its first box (OPE Success / Precision).
 
-Protocol, as the paper's: every stage runs the same number of epochs over the labelled pairs.
-Supervised M²-Track* (= SEMIM's pre-training stage) takes ``--steps`` optimiser steps; SEMIM's
-mixed stage draws ``labelled_fraction`` of each batch from the labelled pairs, so it takes
-``--steps / labelled_fraction`` steps to see them as often. Because that is more compute, the
-table adds a control row at ``--control-ratios``: supervised training for the mixed stage's
-number of steps, so a reader sees what SEMIM gains beyond longer training.
+Rows (label_efficiency_table.METHODS), per ratio and seed:
+- ``supervised``: M²-Track* on the labelled sequences (= SEMIM's pre-training stage), ``--steps`` steps;
+- ``control``: the same for the mixed stage's number of steps (``--steps / labelled_fraction``, so
+  it sees its labelled pairs as often), the compute-matched control;
+- ``semim_paper``: SEMIM with the paper's pseudo labels and weights (the model's forward tracking,
+  every pseudo pair weighing lambda = 0.1) on the cpu network;
+- ``semim``: SEMIM as tuned here (``semim_preset("cpu")``: the offline labeller's pseudo labels, each
+  pair weighed lambda x its confidence) with lambda = ``--tuned-weight``.
+At 100 % there is nothing unlabelled: that column has the supervised row only. The ablation at
+``--ablation-ratio`` (0: none) trains the tuned mixed stage without the cycle loss and/or
+delete-cut-paste, for every seed.
 
-With the cpu preset the mixed stage trains on each pseudo track only up to its first frame
-scored below 0.2 (``SemimConfig.pseudo_min_confidence``). Those boxes are clean enough to weigh
-as labels, so at ``--full-weight-ratios`` SEMIM also runs with lambda = 1 (the paper: 0.1).
-
-The ablation at one ratio (``--ablation-ratio``) trains the mixed stage four ways: pseudo
-labels alone (no cycle loss, no delete-cut-paste), + cycle loss, + delete-cut-paste, both
-(= SEMIM).
-
-Stages are a work queue under --out: a process claims a stage by creating its ``.claim``
-file, marks it ``.done`` when its checkpoint and test report are written, and takes the next
-stage whose inputs are ready. Start the same command in several processes to share the work
-(one thread each on a 2-core machine); whichever finds everything done prints the table.
+Stages are a work queue under --out: a process claims a stage by creating its ``.claim`` file,
+marks it ``.done`` when its checkpoint and test report are written, and takes the next stage whose
+inputs are ready. Start the same command in several processes to share the work (one thread each
+on a 2-core machine); whichever finds everything done writes ``benchmarks/results/label_efficiency.json``
+(``--results``: one row per method, fraction and seed) and prints the table (label_efficiency_table).
 
     .venv/bin/python benchmarks/bench_label_efficiency.py --threads 1 &
     .venv/bin/python benchmarks/bench_label_efficiency.py --threads 1
@@ -33,7 +31,6 @@ stage whose inputs are ready. Start the same command in several processes to sha
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import pickle
@@ -42,13 +39,14 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
+from label_efficiency_table import ResultRow, format_table, write_results  # this folder (run as a script)
 
 from autolabel.data.kitti import list_kitti_sequences, read_kitti_sequence
 from autolabel.data.types import LabelledSequence, Track
-from autolabel.metrics import OPEReport, format_comparison, plot_curves, report_to_dict
+from autolabel.metrics import format_comparison
 from autolabel.semi.config import SemimConfig, semim_preset
 from autolabel.semi.pipeline import mixed_train, pretrain, pseudo_label
-from autolabel.semi.pseudo_label import first_boxes_of, label_statistics
+from autolabel.semi.pseudo_label import first_boxes_of
 from autolabel.sim.simulate import simulate_dataset
 from autolabel.train.checkpoint import load_checkpoint
 from autolabel.train.engine import evaluate
@@ -59,26 +57,32 @@ ABLATION = {
     "pseudo labels only": {"cycle": False, "dcp": False},
     "+ cycle loss": {"cycle": True, "dcp": False},
     "+ delete-cut-paste": {"cycle": False, "dcp": True},
-    "SEMIM (both)": {"cycle": True, "dcp": True},
 }
-FULL_WEIGHT = "SEMIM, pseudo weight 1"
-"""SEMIM with lambda = 1: confident pseudo labels (SemimConfig.pseudo_min_confidence) weigh as labels."""
-SUPERVISED, CONTROL, SEMIM = "M²-Track* (supervised)", "supervised, SEMIM's steps (control)", "M²-Track* w/ SEMIM"
-SEMIM_FULL = "M²-Track* w/ SEMIM, λ = 1"
+"""The tuned mixed stage without some of its parts; with both it is the ``semim`` row."""
 
 
 @dataclass(frozen=True)
 class Stage:
-    """One training run of the table: ``kind`` "supervised", "control" or "mixed" (``variant``)."""
+    """One training run: ``method`` (a table row, or "ablation") at ``ratio`` with training seed ``seed``."""
 
-    kind: str
+    method: str
     ratio: float
-    checkpoint: Path
-    variant: str = ""
+    seed: int
+    root: Path
+    variant: str = ""  # an ABLATION key
+
+    @property
+    def folder(self) -> Path:
+        return self.root / f"seed-{self.seed}" / f"ratio-{round(self.ratio * 100):03d}"
+
+    @property
+    def checkpoint(self) -> Path:
+        slug = self.variant.replace("+ ", "plus-").replace(" ", "-") if self.variant else self.method
+        return self.folder / f"{slug}.pt"
 
     @property
     def name(self) -> str:
-        return f"{self.kind} {self.variant} {round(self.ratio * 100)}%".replace("  ", " ")
+        return f"{self.method}{' ' + self.variant if self.variant else ''} {round(self.ratio * 100)}% seed {self.seed}"
 
     def marker(self, suffix: str) -> Path:
         return self.checkpoint.with_suffix(suffix)
@@ -91,13 +95,16 @@ def simulated(root: Path, sequences: int, frames: int, seed: int) -> list[Labell
     return [read_kitti_sequence(root, name) for name in list_kitti_sequences(root)[:sequences]]
 
 
-def stage_config(config: SemimConfig, sequences: list[LabelledSequence], steps: int, max_per_epoch: int) -> SemimConfig:
-    """``config`` with epochs (and their learning-rate decay) chosen so one stage takes ``steps`` steps."""
+def stage_config(
+    config: SemimConfig, sequences: list[LabelledSequence], steps: int, max_per_epoch: int
+) -> tuple[SemimConfig, int]:
+    """``config`` with epochs (and their learning-rate decay) chosen so one stage takes about ``steps``
+    steps; -> (config, the steps it takes)."""
     pairs = build_pair_specs(sequences, replace(config.train.pairs, categories=(CATEGORY,)))
     per_epoch = max(1, min(steps, max_per_epoch, math.ceil(len(pairs) / config.train.batch_size)))
     epochs = max(1, math.ceil(steps / per_epoch))
     train = replace(config.train, max_steps_per_epoch=per_epoch, lr_decay_epochs=max(1, epochs * 2 // 3))
-    return replace(config, pretrain_epochs=epochs, mixed_epochs=epochs, train=train)
+    return replace(config, pretrain_epochs=epochs, mixed_epochs=epochs, train=train), epochs * per_epoch
 
 
 def labelled_count(ratio: float, train_sequences: int) -> int:
@@ -106,16 +113,15 @@ def labelled_count(ratio: float, train_sequences: int) -> int:
 
 
 def plan(args: argparse.Namespace) -> list[Stage]:
-    """Every stage of the table, the long mixed stages early so that processes finish together."""
-    folder = {r: args.out / f"ratio-{round(r * 100):03d}" for r in [*args.ratios, 1.0]}
-    stages = [Stage("supervised", r, folder[r] / "pretrained.pt") for r in args.ratios]
-    for r in args.ratios:
-        variants = list(ABLATION) if math.isclose(r, args.ablation_ratio) else ["SEMIM (both)"]
-        slugs = {v: v.split(" (")[0].replace("+ ", "plus-").replace(" ", "-") for v in variants}
-        stages += [Stage("mixed", r, folder[r] / f"mixed-{slugs[v]}.pt", v) for v in reversed(variants)]
-    stages += [Stage("mixed", r, folder[r] / "mixed-SEMIM-lambda-1.pt", FULL_WEIGHT) for r in args.full_weight_ratios]
-    stages += [Stage("control", r, folder[r] / "supervised-long.pt") for r in args.control_ratios]
-    stages.append(Stage("supervised", 1.0, folder[1.0] / "pretrained.pt"))
+    """Every stage, the long mixed stages early so that processes finish together."""
+    stages = []
+    for seed in args.seeds:
+        stages += [Stage("supervised", r, seed, args.out) for r in [*args.ratios, 1.0]]
+        for r in args.ratios:
+            stages += [Stage("semim", r, seed, args.out), Stage("semim_paper", r, seed, args.out)]
+            if math.isclose(r, args.ablation_ratio):
+                stages += [Stage("ablation", r, seed, args.out, variant) for variant in ABLATION]
+            stages.append(Stage("control", r, seed, args.out))
     return stages
 
 
@@ -135,17 +141,24 @@ def write_pickle(path: Path, value: object) -> None:
     temporary.replace(path)
 
 
-def pseudo_labels_for(
-    folder: Path, supervised: Path, rest: list[LabelledSequence], config: SemimConfig
-) -> list[LabelledSequence]:
-    """The pre-trained model's pseudo labels of ``rest`` (computed once per ratio, kept as tracks)."""
-    cache = folder / "pseudo-tracks.pkl"
+def method_config(base: SemimConfig, method: str, seed: int, tuned_weight: float) -> SemimConfig:
+    """The SEMIM settings of a row on the cpu network, with training seed ``seed``."""
+    config = replace(base, train=replace(base.train, seed=seed))
+    if method == "semim_paper":  # the paper's pseudo labels and weights (semim_preset("paper"))
+        return replace(config, pseudo_labeller="forward", pseudo_weighting="uniform", unlabelled_weight=0.1)
+    if method in ("semim", "ablation"):
+        return replace(config, unlabelled_weight=tuned_weight)
+    return config
+
+
+def pseudo_labels_for(stage: Stage, rest: list[LabelledSequence], config: SemimConfig) -> list[LabelledSequence]:
+    """The seed's pre-trained model's pseudo labels of ``rest`` by the stage's labeller (cached per labeller)."""
+    cache = stage.folder / f"pseudo-{config.pseudo_labeller}.pkl"
     if cache.is_file():
         tracks: list[tuple[Track, ...]] = pickle.loads(cache.read_bytes())
         return [LabelledSequence(s.sequence, t) for s, t in zip(rest, tracks, strict=True)]
-    pseudo = pseudo_label(supervised, [first_boxes_of(s) for s in rest], config, progress=False)
+    pseudo = pseudo_label(stage.folder / "supervised.pt", [first_boxes_of(s) for s in rest], config, progress=False)
     write_pickle(cache, [p.tracks for p in pseudo])
-    write_pickle(folder / "pseudo-stats.pkl", label_statistics(pseudo))
     return pseudo
 
 
@@ -153,103 +166,87 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
               test_set: list[LabelledSequence], base: SemimConfig) -> None:  # fmt: skip
     n_labelled = labelled_count(stage.ratio, len(train_set))
     labelled, rest = train_set[:n_labelled], train_set[n_labelled:]
+    config = method_config(base, stage.method, stage.seed, args.tuned_weight)
     mixed_steps = args.mixed_steps or round(args.steps / (base.labelled_fraction or 1.0))
     begun = time.perf_counter()
-    if stage.kind in ("supervised", "control"):
-        steps = args.steps if stage.kind == "supervised" else mixed_steps
-        pretrain(labelled, stage_config(base, labelled, steps, args.max_steps_per_epoch), stage.checkpoint,
-                 progress=False)  # fmt: skip
+    if stage.method in ("supervised", "control"):
+        planned, steps = stage_config(config, labelled, args.steps if stage.method == "supervised" else mixed_steps,
+                                      args.max_steps_per_epoch)  # fmt: skip
+        pretrain(labelled, planned, stage.checkpoint, progress=False)
     else:
-        supervised = stage.checkpoint.parent / "pretrained.pt"
-        config = stage_config(base, labelled, args.steps, args.max_steps_per_epoch)
-        pseudo = pseudo_labels_for(stage.checkpoint.parent, supervised, rest, config)
+        pseudo = pseudo_labels_for(stage, rest, stage_config(config, labelled, args.steps, args.max_steps_per_epoch)[0])
         # The mixed stage's epochs cover its labelled pairs as often as pre-training did.
-        mixed = stage_config(base, labelled, mixed_steps, args.max_steps_per_epoch)
-        parts = ABLATION.get(stage.variant, ABLATION["SEMIM (both)"])
-        variant = replace(
+        mixed, steps = stage_config(config, labelled, mixed_steps, args.max_steps_per_epoch)
+        parts = ABLATION.get(stage.variant, {"cycle": True, "dcp": True})
+        mixed = replace(
             mixed,
-            unlabelled_weight=1.0 if stage.variant == FULL_WEIGHT else mixed.unlabelled_weight,
             cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0,
             motion_augment=replace(mixed.motion_augment,
                                    probability=mixed.motion_augment.probability if parts["dcp"] else 0.0),
         )  # fmt: skip
-        mixed_train(labelled, pseudo, variant, stage.checkpoint, supervised, progress=False)
+        mixed_train(labelled, pseudo, mixed, stage.checkpoint, stage.folder / "supervised.pt", progress=False)
     minutes = (time.perf_counter() - begun) / 60
     loaded = load_checkpoint(stage.checkpoint)
     report = evaluate(loaded.model, test_set, loaded.search_config, categories=(CATEGORY,))
-    write_pickle(stage.marker(".report.pkl"), {"report": report, "minutes": minutes})
+    write_pickle(stage.marker(".report.pkl"), {"report": report, "minutes": minutes, "steps": steps})
     stage.marker(".done").touch()  # a stage killed half-way leaves a claim, but no marker
-    print(f"{stage.name}: {minutes:.1f} min, success {report.mean.success:.1f} "
+    print(f"{stage.name}: {steps} steps, {minutes:.1f} min, success {report.mean.success:.1f} "
           f"precision {report.mean.precision:.1f} ({report.mean.tracks} tracks)", flush=True)  # fmt: skip
 
 
 def ready(stage: Stage) -> bool:
-    """A mixed stage needs its ratio's pre-trained model; the others need nothing."""
-    return stage.kind != "mixed" or (stage.checkpoint.parent / "pretrained.done").is_file()
+    """A mixed stage needs its seed and ratio's pre-trained model; the others need nothing."""
+    return stage.method in ("supervised", "control") or (stage.folder / "supervised.done").is_file()
 
 
-def assemble(args: argparse.Namespace, stages: list[Stage], train_sequences: int) -> None:
-    """Print and write the table, the ablation and a JSON summary from the stages' reports."""
+def assemble(args: argparse.Namespace, stages: list[Stage]) -> None:
+    """Write the results file and print the table and the ablation from the stages' reports."""
     results = {s: pickle.loads(s.marker(".report.pkl").read_bytes()) for s in stages}
-    reports: dict[str, dict[str, OPEReport]] = {SUPERVISED: {}, SEMIM: {}, SEMIM_FULL: {}, CONTROL: {}}
-    ablation: dict[str, OPEReport] = {}
-    columns: dict[float, str] = {}
-    for stage in stages:
-        n_labelled = labelled_count(stage.ratio, train_sequences)
-        column = columns.setdefault(stage.ratio, f"{round(stage.ratio * 100)}% ({n_labelled} seq)")
-        report = results[stage]["report"]
-        if stage.kind == "supervised":
-            reports[SUPERVISED][column] = report
-        elif stage.kind == "control":
-            reports[CONTROL][column] = report
-        elif stage.variant == FULL_WEIGHT:
-            reports[SEMIM_FULL][column] = report
-        else:
-            if stage.variant == "SEMIM (both)":
-                reports[SEMIM][column] = report
-            if math.isclose(stage.ratio, args.ablation_ratio):
-                ablation[stage.variant] = report
-    ordered = [columns[r] for r in sorted(columns)]
-    lines = ["| method | " + " | ".join(ordered) + " |", "|---" * (len(ordered) + 1) + "|"]
-    for method, by_column in reports.items():
-        cells = [f"{by_column[c].mean.success:.1f} / {by_column[c].mean.precision:.1f}" if c in by_column else "–"
-                 for c in ordered]  # fmt: skip
-        lines.append(f"| {method} | " + " | ".join(cells) + " |")
-    table = "Success / Precision on the test Cars\n" + "\n".join(lines)
-    if ablation:
-        ordered_ablation = {name: ablation[name] for name in ABLATION if name in ablation}
-        heading = f"\n\nAblation at {round(args.ablation_ratio * 100)}% labelled:\n"
-        table += heading + format_comparison(ordered_ablation)
+    rows = [
+        ResultRow(
+            s.method,
+            s.ratio,
+            s.seed,
+            results[s]["steps"],
+            results[s]["report"].mean.success,
+            results[s]["report"].mean.precision,
+        )  # fmt: skip
+        for s in stages
+        if s.method != "ablation"
+    ]
+    write_results(rows, args.results)
+    table = format_table(rows)
+    for seed in args.seeds:
+        ablation = {s.variant: results[s]["report"] for s in stages if s.method == "ablation" and s.seed == seed}
+        both = [results[s]["report"] for s in stages if s.method == "semim" and s.seed == seed
+                and math.isclose(s.ratio, args.ablation_ratio)]  # fmt: skip
+        if ablation and both:
+            heading = f"\n\nAblation at {round(args.ablation_ratio * 100)}% labelled, seed {seed}:\n"
+            table += heading + format_comparison(ablation | {"SEMIM (both)": both[0]})
+    minutes = sum(r["minutes"] for r in results.values())
+    table += f"\n\n{len(stages)} stages, {minutes:.0f} min of training and testing in all"
     print(table)
-    if "SEMIM (both)" in ablation:
-        plot_curves(ablation["SEMIM (both)"], args.out / "semim-curves.png")
-    pseudo = {f"{round(r * 100)}%": pickle.loads(p.read_bytes()) for r in args.ratios
-              if (p := args.out / f"ratio-{round(r * 100):03d}" / "pseudo-stats.pkl").is_file()}  # fmt: skip
-    summary = {
-        "settings": vars(args) | {"out": str(args.out)},
-        "minutes": {s.name: results[s]["minutes"] for s in stages},
-        "pseudo_labels": pseudo,
-        "reports": {m: {c: report_to_dict(r)["mean"] for c, r in by.items()} for m, by in reports.items()},
-        "ablation": {name: report_to_dict(r)["mean"] for name, r in ablation.items()},
-    }
-    (args.out / "label_efficiency.json").write_text(json.dumps(summary, indent=2, default=str))
     (args.out / "label_efficiency.md").write_text(table + "\n")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/label_efficiency"))
+    parser.add_argument("--results", type=Path, default=Path("benchmarks/results/label_efficiency.json"))
     parser.add_argument("--train-sequences", type=int, default=20)
     parser.add_argument("--test-sequences", type=int, default=6)
     parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (data fixed)")
     parser.add_argument("--ratios", type=float, nargs="+", default=[0.05, 0.2, 0.5])
     parser.add_argument("--steps", type=int, default=480, help="optimiser steps of supervised training")
-    parser.add_argument("--mixed-steps", type=int, default=None,
-                        help="steps of the mixed stage (default: --steps / labelled_fraction)")
-    parser.add_argument("--control-ratios", type=float, nargs="*", default=[0.05, 0.2],
-                        help="ratios at which supervised training also runs for the mixed stage's steps")
-    parser.add_argument("--full-weight-ratios", type=float, nargs="*", default=[0.05, 0.2],
-                        help="ratios at which SEMIM also runs with pseudo-label weight lambda = 1")
+    parser.add_argument(
+        "--mixed-steps",
+        type=int,
+        default=None,
+        help="steps of the mixed stage and the control (default: --steps / labelled fraction)",
+    )
+    parser.add_argument("--tuned-weight", type=float, default=1.0,
+                        help="lambda of the tuned SEMIM (pairs weigh lambda x their confidence)")  # fmt: skip
     parser.add_argument("--max-steps-per-epoch", type=int, default=60)
     parser.add_argument("--ablation-ratio", type=float, default=0.2, help="ratio of the ablation; 0: none")
     parser.add_argument("--threads", type=int, default=2)
@@ -270,7 +267,7 @@ def main() -> None:
             time.sleep(10)  # the rest is claimed by other processes or waits for their models
             continue
         run_stage(stage, args, train_set, test_set, base)
-    assemble(args, stages, len(train_set))
+    assemble(args, stages)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,117 @@
+"""The label-efficiency table from per-seed results: means, standard deviations and which
+differences count (more than twice their standard error). Used by bench_label_efficiency.py;
+also runs on its own over a results file:
+
+    .venv/bin/python benchmarks/label_efficiency_table.py benchmarks/results/label_efficiency.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+METHODS = ("supervised", "control", "semim_paper", "semim")
+"""The table's rows: supervised; supervised for SEMIM's step count (the compute-matched control);
+SEMIM with the paper's weights and pseudo labels; SEMIM as tuned for this CPU."""
+LABELS = {
+    "supervised": "M²-Track* (supervised)",
+    "control": "supervised, SEMIM's steps (control)",
+    "semim_paper": "SEMIM, the paper's recipe",
+    "semim": "SEMIM, tuned",
+}
+COMPARISONS = (("semim", "control"), ("semim", "supervised"), ("semim_paper", "control"), ("semim", "semim_paper"))
+
+
+@dataclass(frozen=True)
+class ResultRow:
+    """One trained model's score: what the results file holds, one row per (method, fraction, seed)."""
+
+    method: str
+    labelled_fraction: float
+    seed: int
+    steps: int
+    success: float
+    precision: float
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A method at one labelled fraction over its seeds: Success mean, sample sd and count."""
+
+    mean: float
+    sd: float
+    n: int
+
+    @property
+    def standard_error(self) -> float:
+        return self.sd / math.sqrt(self.n) if self.n > 1 else math.inf
+
+
+def cells(rows: list[ResultRow], metric: str = "success") -> dict[tuple[str, float], Cell]:
+    grouped: dict[tuple[str, float], list[float]] = {}
+    for row in rows:
+        grouped.setdefault((row.method, row.labelled_fraction), []).append(getattr(row, metric))
+    return {
+        key: Cell(statistics.fmean(v), statistics.stdev(v) if len(v) > 1 else 0.0, len(v)) for key, v in grouped.items()
+    }
+
+
+def difference(a: Cell, b: Cell) -> tuple[float, float, bool]:
+    """(mean a - mean b, its standard error, whether it exceeds twice that error)."""
+    error = math.sqrt(a.standard_error**2 + b.standard_error**2)
+    gap = a.mean - b.mean
+    return gap, error, abs(gap) > 2 * error
+
+
+def format_table(rows: list[ResultRow]) -> str:
+    """Success and Precision (mean ± sd over seeds) per method and fraction, then the comparisons."""
+    fractions = sorted({row.labelled_fraction for row in rows})
+    success, precision = cells(rows, "success"), cells(rows, "precision")
+    head = [f"{round(f * 100)} %" for f in fractions]
+    lines = ["| method | " + " | ".join(head) + " |", "|---" * (len(head) + 1) + "|"]
+    for method in METHODS:
+        out = []
+        for fraction in fractions:
+            s, p = success.get((method, fraction)), precision.get((method, fraction))
+            text = "–" if s is None or p is None else f"{s.mean:.1f} ± {s.sd:.1f} / {p.mean:.1f} ± {p.sd:.1f} ({s.n})"
+            out.append(text)
+        lines.append(f"| {LABELS[method]} | " + " | ".join(out) + " |")
+    lines += ["", "Success differences (mean ± standard error; counts: |gap| > 2 SE)", ""]
+    lines += ["| comparison | " + " | ".join(head) + " |", "|---" * (len(head) + 1) + "|"]
+    for a, b in COMPARISONS:
+        out = []
+        for fraction in fractions:
+            left, right = success.get((a, fraction)), success.get((b, fraction))
+            if left is None or right is None:
+                out.append("–")
+                continue
+            gap, error, counts = difference(left, right)
+            out.append(f"{gap:+.1f} ± {error:.1f}" + (" **counts**" if counts else ""))
+        lines.append(f"| {a} − {b} | " + " | ".join(out) + " |")
+    return "Success / Precision on the test Cars, mean ± sd over training seeds (n)\n\n" + "\n".join(lines)
+
+
+def write_results(rows: list[ResultRow], path: Path) -> None:
+    """The per-seed rows as a JSON list (the issue's results file), atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(json.dumps([asdict(row) for row in rows], indent=1) + "\n")
+    temporary.replace(path)
+
+
+def read_results(path: Path) -> list[ResultRow]:
+    return [ResultRow(**row) for row in json.loads(path.read_text())]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("results", type=Path)
+    print(format_table(read_results(parser.parse_args().results)))
+
+
+if __name__ == "__main__":
+    main()
