@@ -15,6 +15,7 @@ import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 from typing import Any
 
 import pyarrow.fs as pafs
@@ -109,6 +110,19 @@ class ObjectStore:
         try:
             self.client.put_object(Bucket=self.bucket, Key=self.full_key(key), Body=data)
         except Exception as error:  # botocore's errors share no base class with OSError
+            raise self._fail("writing", key, error) from error
+
+    def put_file(self, key: str, path: Path) -> None:
+        """Upload local file ``path`` as object ``key``, streamed (multipart above 64 MB); the object
+        appears whole when the upload completes, never in part."""
+        from boto3.exceptions import S3UploadFailedError
+        from boto3.s3.transfer import TransferConfig
+        from botocore.exceptions import BotoCoreError, ClientError
+
+        config = TransferConfig(multipart_threshold=64 << 20, multipart_chunksize=64 << 20, max_concurrency=4)
+        try:
+            self.client.upload_file(str(path), self.bucket, self.full_key(key), Config=config)
+        except (BotoCoreError, ClientError, S3UploadFailedError) as error:
             raise self._fail("writing", key, error) from error
 
     def put_if_absent(self, key: str, data: bytes) -> bool:

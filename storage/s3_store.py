@@ -20,6 +20,7 @@ a stale heartbeat, or a dead PID on this host).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -214,27 +215,34 @@ class S3Store(Store):
         base = unit_prefix(dataset, sequence, unit) + writer + "/"
         uploaded: list[str] = []
         with self._lease(writer, dataset, sequence, unit):
-            files = []
-            for path in sorted(p for p in staged.rglob("*") if p.is_file()):
-                name = path.relative_to(staged).as_posix()
-                data = path.read_bytes()
-                self.objects.put(base + name, data)
-                uploaded.append(base + name)
-                files.append(ManifestFile(name, base + name, len(data), hashlib.sha256(data).hexdigest()))
-            manifest = Manifest(dataset, sequence, unit, writer, tuple(files), time.time(), _frames_points(staged))
-            key, body = manifest_key(dataset, sequence, unit), manifest.to_json()
-            committed = (
-                self.objects.put_if_absent(key, body)
-                if replacing is None
-                else self.objects.put_if_match(key, body, replacing)
-            )
-            if not committed:
+            try:
+                files = []
+                for path in sorted(p for p in staged.rglob("*") if p.is_file()):
+                    name = path.relative_to(staged).as_posix()
+                    uploaded.append(base + name)  # before the upload: a failed one is deleted too
+                    self.objects.put_file(base + name, path)
+                    files.append(ManifestFile(name, base + name, path.stat().st_size, _sha256(path)))
+                manifest = Manifest(dataset, sequence, unit, writer, tuple(files), time.time(), _frames_points(staged))
+                key, body = manifest_key(dataset, sequence, unit), manifest.to_json()
+                if replacing is None:
+                    committed = self.objects.put_if_absent(key, body)
+                else:
+                    committed = self.objects.put_if_match(key, body, replacing)
+            except BaseException:
+                # The endpoint failed or the writer is stopped: nothing is committed. Delete what is up if
+                # it can; otherwise the lease (left in place by _lease) lets the next writer do it.
+                with contextlib.suppress(OSError):
+                    self.objects.delete(uploaded)
+                raise
+            if not committed:  # lost the race: nothing of this writer stays, its lease goes too
                 self.objects.delete(uploaded)
-                raise UnitExists(f"{self.location}: unit {dataset}:{sequence}:{unit} was committed by another writer")
+        if not committed:
+            raise UnitExists(f"{self.location}: unit {dataset}:{sequence}:{unit} was committed by another writer")
 
     @contextmanager
     def _lease(self, writer: str, dataset: str, sequence: str, unit: str) -> Iterator[None]:
-        """Writer ``writer``'s lease object, refreshed every heartbeat while the block uploads."""
+        """Writer ``writer``'s lease object, refreshed every heartbeat while the block uploads, deleted
+        when the block succeeds (or lost the race cleanly), left to expire when it raises."""
         key = f"{LEASES_PREFIX}{writer}.json"
         body = {"host": host_id(), "pid": os.getpid(), "timeout_s": self.lease_policy.timeout_s,
                 "unit": [dataset, sequence, unit]}  # fmt: skip
@@ -256,10 +264,13 @@ class S3Store(Store):
         thread.start()
         try:
             yield
-        finally:
-            stop.set()
+        except BaseException:
+            stop.set()  # the lease stays, expires and tells the next writer to delete what is left
             thread.join()
-            self.objects.delete([key])
+            raise
+        stop.set()
+        thread.join()
+        self.objects.delete([key])
 
     def remove_stale_uploads(self, now: float | None = None) -> list[str]:
         """Delete the uploads of writers whose lease expired without a commit; returns their writers."""
@@ -286,6 +297,15 @@ class S3Store(Store):
             self.objects.delete([info.key])
             removed.append(writer)
         return removed
+
+
+def _sha256(path: Path) -> str:
+    """The file's SHA-256, read in 8 MB blocks (a sequence's points can be gigabytes)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        while block := stream.read(8 << 20):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _frames_points(staged: Path) -> tuple[int, int] | None:

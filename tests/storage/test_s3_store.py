@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -88,14 +89,14 @@ def test_views_see_a_commit_only_when_its_manifest_is_written(s3_url: str, monke
     views = store_views(store)
     cursors = ThreadCursors(views.conn, views)
     seen_during_upload: list[int] = []
-    put = ObjectStore.put
+    put_file = ObjectStore.put_file
 
-    def watching_put(self: ObjectStore, key: str, data: bytes) -> None:
-        put(self, key, data)
+    def watching_put(self: ObjectStore, key: str, path: Path) -> None:
+        put_file(self, key, path)
         if key.startswith(UNITS_PREFIX):  # a file is up, its manifest is not: readers see nothing
             seen_during_upload.append(rows(cursors.get(), "SELECT count(*) FROM sequences")[0][0])
 
-    monkeypatch.setattr(ObjectStore, "put", watching_put)
+    monkeypatch.setattr(ObjectStore, "put_file", watching_put)
     ingest_sources(store, "d", "synthetic", Path("/x"), [synthetic_source("s", [random_frame(0, 50)])], progress=False)
     assert seen_during_upload == [0] * 5
     assert rows(cursors.get(), "SELECT dataset, sequence, num_frames FROM sequences") == [("d", "s", 1)]
@@ -111,13 +112,13 @@ KILLED_COMMIT = textwrap.dedent(
     from tests.storage.samples import random_frame, synthetic_source
 
     store = open_store(sys.argv[1])
-    put = ObjectStore.put
-    def slow_put(self, key, data):
-        put(self, key, data)
+    put_file = ObjectStore.put_file
+    def slow_put(self, key, path):
+        put_file(self, key, path)
         if key.startswith("units/"):
             print("uploaded", flush=True)
             time.sleep(120)
-    ObjectStore.put = slow_put
+    ObjectStore.put_file = slow_put
     ingest_sources(store, "d", "synthetic", Path("/x"), [synthetic_source("s", [random_frame(0, 50)])], progress=False)
     """
 )
@@ -183,6 +184,7 @@ def test_two_writers_racing_for_one_unit_commit_once(s3_url: str) -> None:
     for thread in threads:
         thread.join()
     assert sorted(outcomes)[1] == "lost" and sorted(outcomes)[0].startswith("committed")
+    assert stores[0].objects.list(LEASES_PREFIX) == []  # the loser's lease went with its uploads
     winner = int(sorted(outcomes)[0].split()[1])
     conn = store_views(stores[0]).conn
     assert rows(conn, "SELECT track_id FROM tracks WHERE unit = 'run-r'") == [(winner,)]
@@ -236,3 +238,27 @@ def test_a_replace_that_lost_the_race_commits_nothing(s3_url: str) -> None:
         with pytest.raises(UnitExists):
             store._upload_and_commit(folder, "d", "s", "run-r1", replacing=etag)  # the manifest moved on
     assert rows(store_views(store).conn, "SELECT track_id FROM tracks WHERE unit = 'run-r1'") == [(7,)]
+
+
+def test_a_failed_upload_leaves_its_lease_for_the_next_writer(s3_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    from storage.object_store import ObjectStoreError
+
+    store = open_store(s3_url)
+    put_file, calls = ObjectStore.put_file, []
+
+    def failing_second_upload(self: ObjectStore, key: str, path: Path) -> None:
+        calls.append(key)
+        if len(calls) == 2:
+            raise ObjectStoreError(f"writing {key} failed: the endpoint went away")
+        put_file(self, key, path)
+
+    monkeypatch.setattr(ObjectStore, "put_file", failing_second_upload)
+    monkeypatch.setattr(ObjectStore, "delete", lambda self, keys: (_ for _ in ()).throw(ObjectStoreError("down")))
+    with pytest.raises(ObjectStoreError, match="the endpoint went away"):
+        ingest_sources(store, "d", "synthetic", Path("/x"), [synthetic_source("s", [random_frame(0, 9)])],
+                       progress=False)  # fmt: skip
+    monkeypatch.undo()
+    assert len(store.objects.list(UNITS_PREFIX)) == 1 and len(store.objects.list(LEASES_PREFIX)) == 1
+    assert not store.has_unit("d", "s", "ingest")
+    assert len(store.remove_stale_uploads(now=time.time() + 121)) == 1  # same PID, still alive: by its heartbeat
+    assert store.objects.list(UNITS_PREFIX) == [] and store.objects.list(LEASES_PREFIX) == []
