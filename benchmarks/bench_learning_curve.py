@@ -34,7 +34,7 @@ import torch
 
 from autolabel.baselines import IcpTracker
 from autolabel.data.kitti import list_kitti_sequences, read_kitti_sequence
-from autolabel.data.types import Frame, LabelledSequence, Sequence, Track
+from autolabel.data.types import CATEGORIES, Frame, LabelledSequence, Sequence, Track
 from autolabel.geometry_torch import wrap_angle
 from autolabel.metrics import OPEReport
 from autolabel.model.build import build_criterion, build_model
@@ -43,7 +43,7 @@ from autolabel.network_tracker import NetworkTracker
 from autolabel.search_region import SearchRegionConfig
 from autolabel.sim.simulate import simulate_dataset
 from autolabel.tracking import TrackingConfig
-from autolabel.train.checkpoint import load_checkpoint
+from autolabel.train.checkpoint import TrainingData, load_checkpoint, save_checkpoint
 from autolabel.train.config import TrainConfig, train_preset
 from autolabel.train.dataset import PairCollator, PairDataset, collate_pairs
 from autolabel.train.engine import evaluate_tracker, train_one_epoch
@@ -274,7 +274,11 @@ def main() -> None:
     (args.out / "curve.json").write_text(json.dumps(summary, indent=2))
     plot(rows, icp, args.out / "curve.png", f"{args.model} {args.preset}")
     print(table(rows, icp))
-    torch.save(model.state_dict(), args.out / "model.pt")
+    # Self-describing (autolabel.train.checkpoint): --checkpoint here, bench_offline_labeller and the CLI load it.
+    names = tuple(s.sequence.name for s in train_set)
+    data = TrainingData(names, CATEGORIES, (), f"simulate_dataset seed {TRAIN_SEED}")
+    last = {"centre_m": rows[-1]["one_step"]["all"]["centre_m"], **rows[-1]["tracking"]} if rows else {}
+    save_checkpoint(args.out / "model.pt", model, model_config, config, epoch=0, data=data, metrics=last)
 
 
 def score_checkpoint(args: argparse.Namespace, test_set: list[LabelledSequence]) -> None:
