@@ -58,6 +58,14 @@ class ObjectStore:
     endpoint_url: str | None = None
     region: str = "us-east-1"
 
+    def __getstate__(self) -> dict[str, Any]:
+        # The clients stay behind (a boto3 client does not pickle): a store sent to a Dask worker
+        # or a Prefect task process opens its own on first use.
+        return {k: v for k, v in self.__dict__.items() if k not in ("client", "filesystem")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
     @classmethod
     def from_url(cls, url: str) -> ObjectStore:
         """The bucket prefix of ``url`` with the endpoint and region of the environment."""

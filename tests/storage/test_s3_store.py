@@ -262,3 +262,15 @@ def test_a_failed_upload_leaves_its_lease_for_the_next_writer(s3_url: str, monke
     assert not store.has_unit("d", "s", "ingest")
     assert len(store.remove_stale_uploads(now=time.time() + 121)) == 1  # same PID, still alive: by its heartbeat
     assert store.objects.list(UNITS_PREFIX) == [] and store.objects.list(LEASES_PREFIX) == []
+
+
+def test_a_store_on_object_storage_pickles_without_its_clients(s3_url: str) -> None:
+    import pickle
+
+    ingest_sample(s3_url)
+    store = open_store(s3_url)
+    assert store.has_unit("d", "s", "ingest")  # its boto3 client exists now
+    copy = pickle.loads(pickle.dumps(store))  # what a Dask worker receives
+    assert isinstance(copy, S3Store) and copy.location == s3_url
+    assert copy.committed_units("d", "s") == {"ingest", "run-r1"}
+    np.testing.assert_array_equal(read_frame(copy, "d", "s", 3).points, read_frame(store, "d", "s", 3).points)
