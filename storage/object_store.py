@@ -166,28 +166,17 @@ class ObjectStore:
 
     def get(self, key: str) -> bytes:
         """The bytes of object ``key``; FileNotFoundError when there is none."""
-        from botocore.exceptions import BotoCoreError, ClientError
-
-        try:
-            return self.client.get_object(Bucket=self.bucket, Key=self.full_key(key))["Body"].read()
-        except ClientError as error:
-            if error.response.get("Error", {}).get("Code") in ("NoSuchKey", "404"):
-                raise FileNotFoundError(f"s3://{self.bucket}/{self.full_key(key)}") from error
-            raise self._fail("reading", key, error) from error
-        except BotoCoreError as error:
-            raise self._fail("reading", key, error) from error
+        return self._read(key, {})
 
     def get_range(self, key: str, offset: int, size: int) -> bytes:
         """``size`` bytes of object ``key`` from byte ``offset`` (one ranged GET); fewer at its end."""
+        return self._read(key, {"Range": f"bytes={offset}-{offset + size - 1}"}) if size > 0 else b""
+
+    def _read(self, key: str, options: dict[str, str]) -> bytes:
         from botocore.exceptions import BotoCoreError, ClientError
 
-        if size <= 0:
-            return b""
         try:
-            body = self.client.get_object(
-                Bucket=self.bucket, Key=self.full_key(key), Range=f"bytes={offset}-{offset + size - 1}"
-            )["Body"]
-            return body.read()
+            return self.client.get_object(Bucket=self.bucket, Key=self.full_key(key), **options)["Body"].read()
         except ClientError as error:
             if error.response.get("Error", {}).get("Code") in ("NoSuchKey", "404"):
                 raise FileNotFoundError(f"s3://{self.bucket}/{self.full_key(key)}") from error
