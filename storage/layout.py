@@ -215,6 +215,19 @@ class Store:
     def has_unit(self, dataset: str, sequence: str, unit: str) -> bool:
         return self.unit_dir(dataset, sequence, unit).exists()
 
+    def unit_versions(self, dataset: str, sequence: str) -> dict[str, str]:
+        """The committed units of one sequence -> their version (UnitFiles.version): one directory
+        read, no file listed, as cheap as a hot path (every request of a track page) needs."""
+        try:
+            with os.scandir(self.sequence_dir(dataset, sequence)) as entries:
+                return {
+                    entry.name[len("unit=") :]: str(entry.inode())
+                    for entry in entries
+                    if entry.name.startswith("unit=") and entry.is_dir(follow_symlinks=False)
+                }
+        except (FileNotFoundError, NotADirectoryError):
+            return {}
+
     def unit_files(self, dataset: str, sequence: str) -> dict[str, UnitFiles]:
         """The committed units of one sequence by name (one directory read per unit)."""
         found = {}

@@ -134,6 +134,9 @@ class S3Store(Store):
     def committed_units(self, dataset: str, sequence: str) -> set[str]:
         return {m.unit for m in self.manifests(dataset, sequence)}
 
+    def unit_versions(self, dataset: str, sequence: str) -> dict[str, str]:
+        return {m.unit: m.writer for m in self.manifests(dataset, sequence)}
+
     def unit_files(self, dataset: str, sequence: str) -> dict[str, UnitFiles]:
         return {m.unit: self._files_of(m) for m in self.manifests(dataset, sequence)}
 

@@ -70,7 +70,7 @@ def list_units(store: Store, dataset: str, sequence: str) -> tuple[UnitKey, ...]
     folder with a new inode (on S3: a new writer's files), so (name, version) says whether a unit
     is the one read before.
     """
-    return tuple(sorted((name, files.version) for name, files in store.unit_files(dataset, sequence).items()))
+    return tuple(sorted(store.unit_versions(dataset, sequence).items()))
 
 
 def _unit_tracks(files: UnitFiles, unit: str) -> list[StoredTrack]:
