@@ -144,13 +144,12 @@ def ingest_sources(
     if len(set(names)) != len(names):
         raise ValueError(f"sequence names repeat: {names}")
     summaries: dict[str, SequenceSummary] = {}
-    to_write: list[tuple[SourceSequence, Path, bool]] = []
+    to_write: list[tuple[SourceSequence, bool]] = []  # (source, whether it replaces a committed unit)
     for source in sources:
-        final = store.unit_dir(dataset, source.name, INGEST_UNIT)
         if not store.has_unit(dataset, source.name, INGEST_UNIT):
-            to_write.append((source, final, False))
+            to_write.append((source, False))
         elif replace:  # also what repairs a damaged unit: its files are never read
-            to_write.append((source, final, True))
+            to_write.append((source, True))
         elif _committed_fingerprint(store, dataset, source) == source.fingerprint:
             summaries[source.name] = committed_summary(store, dataset, source.name)
         else:
@@ -160,22 +159,22 @@ def ingest_sources(
                 "ingest again with replace (--replace) to swap it",
             )
     remove_stale_staging(store.staging_dir)
-    total = sum(len(source.frames) for source, _, _ in to_write)
+    total = sum(len(source.frames) for source, _ in to_write)
     with ExitStack() as stack:
         bar = stack.enter_context(
             tqdm(total=total, unit="frame", desc=f"ingest {dataset}", disable=not progress, leave=False)
         )
         staged = []
-        for source, final, replacing in to_write:
+        for source, replacing in to_write:
             bar.set_postfix_str(source.name)
             folder = stack.enter_context(staged_folder(store.staging_dir))
-            staged.append((folder, final, replacing, write_sequence_unit(folder, source, bar.update)))
+            staged.append((folder, replacing, write_sequence_unit(folder, source, bar.update)))
         # Make every staged unit durable first, so the renames that follow (the only moment
         # sequences become visible) are quick and a kill between them leaves whole units only.
-        for folder, _, _, _ in staged:
+        for folder, _, _ in staged:
             sync_tree(folder)
         lost: list[str] = []
-        for (folder, _, replacing, summary), (source, _, _) in zip(staged, to_write, strict=True):
+        for (folder, replacing, summary), (source, _) in zip(staged, to_write, strict=True):
             if replacing and store.has_unit(dataset, source.name, INGEST_UNIT):
                 store.replace_staged(folder, dataset, source.name, INGEST_UNIT)
                 summary = dataclasses.replace(summary, status="replaced")
