@@ -135,32 +135,25 @@ class ObjectStore:
 
     def put_if_absent(self, key: str, data: bytes) -> bool:
         """Write object ``key`` only if none exists; False (nothing written) when one does."""
-        from botocore.exceptions import BotoCoreError, ClientError
-
-        try:
-            self.client.put_object(Bucket=self.bucket, Key=self.full_key(key), Body=data, IfNoneMatch="*")
-        except ClientError as error:
-            code = error.response.get("Error", {}).get("Code", "")
-            if code in ("PreconditionFailed", "ConditionalRequestConflict", "412"):
-                return False
-            raise self._fail("writing", key, error) from error
-        except BotoCoreError as error:  # the endpoint cannot be reached, a timeout, ...
-            raise self._fail("writing", key, error) from error
-        return True
+        return self._put_if(key, data, ("PreconditionFailed", "ConditionalRequestConflict", "412"), IfNoneMatch="*")
 
     def put_if_match(self, key: str, data: bytes, etag: str) -> bool:
         """Replace object ``key`` only if it is still the one with ETag ``etag``; False (nothing written)
         when another writer replaced or deleted it since."""
+        refused = ("PreconditionFailed", "ConditionalRequestConflict", "NoSuchKey", "412", "404")
+        return self._put_if(key, data, refused, IfMatch=etag)
+
+    def _put_if(self, key: str, data: bytes, refused: tuple[str, ...], **condition: str) -> bool:
+        """A conditional put: False when the endpoint answers one of the ``refused`` error codes."""
         from botocore.exceptions import BotoCoreError, ClientError
 
         try:
-            self.client.put_object(Bucket=self.bucket, Key=self.full_key(key), Body=data, IfMatch=etag)
+            self.client.put_object(Bucket=self.bucket, Key=self.full_key(key), Body=data, **condition)
         except ClientError as error:
-            code = error.response.get("Error", {}).get("Code", "")
-            if code in ("PreconditionFailed", "ConditionalRequestConflict", "NoSuchKey", "412", "404"):
+            if error.response.get("Error", {}).get("Code", "") in refused:
                 return False
             raise self._fail("writing", key, error) from error
-        except BotoCoreError as error:
+        except BotoCoreError as error:  # the endpoint cannot be reached, a timeout, ...
             raise self._fail("writing", key, error) from error
         return True
 

@@ -108,41 +108,40 @@ def load_snapshot(
     """
     known = previous.by_unit if previous is not None else {}
     for _ in range(_LOAD_ATTEMPTS - 1):
-        key = list_units(store, dataset, sequence)
-        if not key:
+        listed = store.unit_files(dataset, sequence)
+        if not listed:
             break
         try:
-            return _read_units(store, dataset, sequence, key, known)
+            return _read_units(store, dataset, sequence, listed, known)
         except (FileNotFoundError, MissingFromStore):
             continue
-    return _read_units(store, dataset, sequence, list_units(store, dataset, sequence), known)
+    return _read_units(store, dataset, sequence, store.unit_files(dataset, sequence), known)
 
 
 def _read_units(
     store: Store,
     dataset: str,
     sequence: str,
-    key: tuple[UnitKey, ...],
+    listed: dict[str, UnitFiles],
     known: dict[UnitKey, tuple[StoredTrack, ...]],
 ) -> SequenceSnapshot:
+    """The snapshot of the units of one listing (``store.unit_files``); its key is that listing's versions."""
+    key = tuple(sorted((name, files.version) for name, files in listed.items()))
     # A damaged unit answers UnitDamaged (naming it) instead of whatever its reader would raise.
     if not isinstance(store, S3Store):  # on S3 a unit is checked against its manifest when read
         raise_if_damaged(store, dataset, sequence, [name for name, _ in key])
     frames = load_frame_index(store, dataset, sequence)
-    listed = store.unit_files(dataset, sequence)
     by_unit = {}
     for unit_key in key:
-        name, version = unit_key
+        name = unit_key[0]
         try:
-            if unit_key not in known and (name not in listed or listed[name].version != version):
-                raise FileNotFoundError(f"unit {dataset}:{sequence}:{name} was replaced while read")
             by_unit[unit_key] = known[unit_key] if unit_key in known else tuple(_unit_tracks(listed[name], name))
         except FileNotFoundError:
             raise  # replaced while read: load_snapshot reads again
         except (pa.ArrowException, OSError) as error:  # a damaged page: the quick check passes it
             if isinstance(store, S3Store):
                 raise
-            raise_damaged_from(store, dataset, sequence, unit_key[0], error)
+            raise_damaged_from(store, dataset, sequence, name, error)
     tracks = tuple(stored for unit_key in key for stored in by_unit[unit_key])
     return SequenceSnapshot(dataset, sequence, key, frames, tracks, by_unit)
 
