@@ -35,9 +35,9 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/pytest $(PYTEST_ARGS)
 
-# The tracker that ships in autolabel/pretrained/ (about an hour on one thread; commit the file).
+# The tracker that ships in autolabel/pretrained/ (about 85 minutes on one thread; commit the file).
 pretrained: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/autolabel pretrain --out autolabel/pretrained/m2track_cpu.pt --threads 1
+	OMP_NUM_THREADS=1 $(BIN)/autolabel pretrain --out autolabel/pretrained/m2track_cpu_wide.pt --threads 1
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

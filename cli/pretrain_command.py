@@ -1,13 +1,13 @@
 """`autolabel pretrain`: rebuild the tracker that ships with autolabel (``make pretrained``).
 
-    autolabel pretrain --out autolabel/pretrained/m2track_cpu.pt [--steps 2700] [--threads 1]
+    autolabel pretrain --out autolabel/pretrained/m2track_cpu_wide.pt [--steps 4500] [--threads 1]
 
 Simulates the fixed training set (16 sequences x 80 sweeps of Car, Van, Pedestrian and Cyclist
-traffic, seed 20240), trains the cpu preset for --steps optimiser steps with the trainer of
+traffic, seed 20240), trains the cpu-wide preset for --steps optimiser steps with the trainer of
 `autolabel train`, scores it on the fixed held-out set (2 x 40 sweeps, seed 90417: OPE Success /
-Precision and the median one-step centre error) and writes one checkpoint of about 2 MB with
+Precision and the median one-step centre error) and writes one checkpoint of about 2.3 MB with
 weights, configs, data fingerprints, metrics and this recipe (autolabel.pretrained.recipe). The
-default budget (2700 steps) runs 45-70 minutes on one thread of a 2-core CPU. The flows register the
+default budget (4500 steps) runs about 85 minutes on one thread of a 2-core CPU. The flows register the
 file at the default --out on first use (flows.pretrained); commit it when it is rebuilt.
 """
 
@@ -68,7 +68,7 @@ def pretrain_command(
     threads: Annotated[int, typer.Option("--threads", min=1, help="Torch CPU threads.")] = _DEFAULT.threads,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bars on stderr.")] = True,
 ) -> None:
-    """Train and score the shipped cpu-preset tracker on fixed simulated data of all four categories."""
+    """Train and score the shipped cpu-wide tracker on fixed simulated data of all four categories."""
     try:
         recipe = PretrainRecipe(
             train_sequences=sequences, train_frames=frames, eval_sequences=eval_sequences, eval_frames=eval_frames,

@@ -1,6 +1,6 @@
-"""The tracker that ships with autolabel: the cpu preset trained on simulated data.
+"""The tracker that ships with autolabel: the cpu-wide preset trained on simulated data.
 
-``shipped_checkpoint()`` is the file ``m2track_cpu.pt`` of this package (package data, found
+``shipped_checkpoint()`` is the file ``m2track_cpu_wide.pt`` of this package (package data, found
 through importlib.resources, so it is there from a source checkout, an editable install or a
 wheel). ``autolabel pretrain`` (cli.pretrain_command, ``make pretrained``) rebuilds it with
 ``autolabel.pretrained.recipe``; the flows register it on first use (flows.pretrained).
@@ -11,8 +11,8 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-SHIPPED_FILE = "m2track_cpu.pt"
-SHIPPED_PRESET = "cpu"
+SHIPPED_FILE = "m2track_cpu_wide.pt"
+SHIPPED_PRESET = "cpu-wide"
 
 
 def shipped_checkpoint() -> Path:

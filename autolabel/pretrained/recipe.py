@@ -1,7 +1,7 @@
-"""The recipe of the shipped tracker: fixed simulated data, the cpu presets, a fixed step budget.
+"""The recipe of the shipped tracker: fixed simulated data, the cpu-wide presets, a fixed step budget.
 
 ``pretrain_shipped(recipe, out)`` simulates the training set (seed ``train_seed``), trains
-``model_preset("cpu")`` with ``train_preset("cpu")`` through the one trainer
+``model_preset("cpu-wide")`` with ``train_preset("cpu-wide")`` through the one trainer
 (autolabel.train.trainer.train), scores the result on a held-out simulated set (another seed)
 and writes one self-describing checkpoint: weights, both configs, the training pairs'
 fingerprint, the metrics (training's last epoch and ``heldout_*`` / ``quick_*``) and, as
@@ -44,8 +44,10 @@ class PretrainRecipe:
         Pedestrian, Cyclist). eval_*: the held-out set, another seed (sequence seeds come from
         autolabel.sim.simulate.sequence_seed, so the sets share no scene). quick_frames: the
         quick set, the held-out seed's first sequence simulated with this many sweeps.
-    steps: optimiser steps in all, spread over ``epochs`` epochs (the cpu preset's learning-rate
-        schedule: decayed after each third of them). threads: torch CPU threads.
+    steps: optimiser steps in all, spread over ``epochs`` epochs (the preset's learning-rate
+        schedule: decayed after each third of them). 4500 steps of batch 32 are the 144k samples
+        at which the cpu-wide learning curve reached its 0.147 m one-step error
+        (benchmarks/results/learning_curves.md). threads: torch CPU threads.
     """
 
     train_seed: int = 20240
@@ -55,7 +57,7 @@ class PretrainRecipe:
     eval_sequences: int = 2
     eval_frames: int = 40
     quick_frames: int = 8
-    steps: int = 2700
+    steps: int = 4500
     epochs: int = 30
     threads: int = 1
 
@@ -68,7 +70,7 @@ class PretrainRecipe:
             raise ConfigError("PretrainRecipe: sequences need at least 2 frames (a pair) to train or track")
 
     def train_config(self) -> TrainConfig:
-        """The cpu preset, its epochs and decay scaled to ``steps`` (fewer epochs than steps never)."""
+        """The shipped preset, its epochs and decay scaled to ``steps`` (fewer epochs than steps never)."""
         epochs = min(self.epochs, self.steps)
         preset = train_preset(SHIPPED_PRESET)
         # Keep the preset's shape (two decays over the run) whatever the budget.
