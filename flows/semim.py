@@ -3,7 +3,8 @@ in order, as subflows).
 
     semim(labelled="kitti", unlabelled="waymo", preset="cpu")
 
-Data comes from the store: the labelled dataset's ground truth trains; the unlabelled dataset
+Data comes from the store: the labelled dataset's ground truth trains, and so do the corrected tracks
+of the unlabelled dataset (storage.corrections, saved by the review page); the unlabelled dataset
 gives only the first box of each track (its ground truth's, or run ``init_run_id``'s). Models go
 to the models table (checkpoint in ``models/model=<id>/``), pseudo labels to the unlabelled
 sequences as ``source="pseudo"`` tracks of the pseudo-labelling run, round 1. A run with id R
@@ -14,7 +15,7 @@ final model then labels the unlabelled sequences (auto_label, run R.label): offl
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from prefect import flow
@@ -22,6 +23,7 @@ from prefect import flow
 from autolabel.config import config_to_dict
 from autolabel.errors import InputError
 from autolabel.semi.config import SemimPreset, semim_config
+from autolabel.semi.pipeline import mixed_network
 from flows.auto_label import auto_label
 from flows.fan_out import map_sequences
 from flows.run_records import begin_run, child_run_id
@@ -30,6 +32,7 @@ from flows.tasks_store import (
     dataset_sequences,
     find_model,
     read_labelled,
+    read_reviewed,
     require_model,
     run_metrics,
     run_statistics,
@@ -161,11 +164,15 @@ def mixed_train(
     labelled_sequences: list[str] | None = None,
     unlabelled_sequences: list[str] | None = None,
     model_id: str | None = None,
+    corrections: bool = True,
     run_id: str | None = None,
     store_root: str | None = None,
 ) -> str:
-    """Train a new model from scratch on ``labelled``'s ground truth and run ``pseudo_run_id``'s
-    pseudo labels of ``unlabelled`` (SEMIM's loss); returns the registered model id."""
+    """Train a new model from scratch (or fine-tune the parent: config ``mixed_init``) on
+    ``labelled``'s ground truth and run ``pseudo_run_id``'s pseudo labels of ``unlabelled``
+    (SEMIM's loss); returns the registered model id. corrections: the corrected tracks of
+    ``unlabelled`` (the review page's saves) are labelled data too; the model's metrics count
+    them (``corrected_tracks``)."""
     run = begin_run("mixed_train", run_id, store_root)
     model_id = model_id or run.run_id
     if run.completed:
@@ -173,13 +180,18 @@ def mixed_train(
     with run.recording():
         model = find_model(run.store, model_id)
         if model is None:
-            semim = semim_config(preset, config)
             parent = require_model(run.store, parent_model)
+            # The record names the network trained: the parent's when fine-tuning it.
+            semim = semim_config(preset, config)
+            semim = replace(semim, model=mixed_network(semim, parent.checkpoint))
             data = read_labelled(run.store, labelled, dataset_sequences(run.store, labelled, labelled_sequences))
             names = dataset_sequences(run.store, unlabelled, unlabelled_sequences)
             pseudo = read_labelled(run.store, unlabelled, names, run_id=pseudo_run_id, source="pseudo")
+            reviewed = read_reviewed(run.store, unlabelled, names) if corrections else []
             out = model_checkpoint_path(run.store, model_id)
-            checkpoint, metrics = mixed_train_model(data, pseudo, semim, out, parent.checkpoint, run.settings.progress)
+            checkpoint, metrics = mixed_train_model(data + reviewed, pseudo, semim, out, parent.checkpoint,
+                                                    run.settings.progress)  # fmt: skip
+            metrics = {**metrics, "corrected_tracks": float(sum(len(s.tracks) for s in reviewed))}
             model = store_model(run.store, model_id, checkpoint, config_to_dict(semim), parent_model,
                                 [labelled, unlabelled], metrics, run.run_id)  # fmt: skip
         _own_model(model, run.run_id)
@@ -211,12 +223,15 @@ def semim(
     pretrained_model: str | None = None,
     keyframes: int | None = None,
     label_to_end: bool = False,
+    corrections: bool = True,
     run_id: str | None = None,
     store_root: str | None = None,
 ) -> SemimRun:
     """SEMIM: pre-train on ``labelled`` (unless ``pretrained_model`` names a registered model),
     pseudo-label ``unlabelled``, mixed-train a new model; config mode "offline" then labels
-    ``unlabelled`` with it (keyframes / label_to_end as auto_label's keyframes / to_end)."""
+    ``unlabelled`` with it (keyframes / label_to_end as auto_label's keyframes / to_end).
+    corrections: the mixed stage also trains on the corrected tracks of ``unlabelled`` (a review
+    round); False leaves them out (a control)."""
     offline = semim_config(preset, config).mode == "offline"  # also checks the config before the run starts
     run = begin_run("semim", run_id, store_root)
     root = run.store.location
@@ -228,11 +243,12 @@ def semim(
             pseudo = pseudo_label(unlabelled, parent, preset, config, unlabelled_sequences, init_run_id, to_end,
                                   run_id=steps["pseudo"], store_root=root)  # fmt: skip
             model_id = mixed_train(labelled, unlabelled, pseudo.run_id, parent, preset, config, labelled_sequences,
-                                   unlabelled_sequences, run_id=steps["mixed"], store_root=root)  # fmt: skip
+                                   unlabelled_sequences, corrections=corrections, run_id=steps["mixed"],
+                                   store_root=root)  # fmt: skip
             metrics = {
                 **_prefixed("pretrain", require_model(run.store, parent).metrics, ("loss",)),
                 **_prefixed("pseudo", pseudo.metrics, ("sequences", "tracks", "boxes", "mean_score")),
-                **_prefixed("mixed", require_model(run.store, model_id).metrics, ("loss",)),
+                **_prefixed("mixed", require_model(run.store, model_id).metrics, ("loss", "corrected_tracks")),
             }
             if offline:
                 labels = auto_label(unlabelled, model_id=model_id, sequences=unlabelled_sequences,

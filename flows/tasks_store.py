@@ -21,6 +21,7 @@ from autolabel.semi.pseudo_label import FirstBoxes, first_boxes_of
 from flows.io_retries import IO_RETRIES
 from flows.run_records import child_run_id
 from storage.connection import connect
+from storage.corrections import read_corrections
 from storage.datasets import list_sequences, sequences_with_ground_truth
 from storage.frames import read_sequence
 from storage.layout import MissingFromStore, Store, run_unit
@@ -65,6 +66,15 @@ def read_labelled(
         LabelledSequence(read_sequence(store, dataset, name), tuple(_tracks(store, dataset, name, run_id, source)))
         for name in sequences
     ]
+
+
+@task(**IO_RETRIES)
+def read_reviewed(store: Store, dataset: str, sequences: list[str]) -> list[LabelledSequence]:
+    """The sequences of ``dataset`` that hold corrections, each with its corrected tracks (the latest
+    correction of each object, storage.corrections): what review adds to SEMIM's labelled data."""
+    conn = connect(store)
+    found = [(name, read_corrections(conn, dataset, name)) for name in sequences]
+    return [LabelledSequence(read_sequence(store, dataset, name), tuple(tracks)) for name, tracks in found if tracks]
 
 
 @task(**IO_RETRIES)

@@ -19,6 +19,7 @@ import uuid
 from dataclasses import dataclass
 from datetime import UTC, datetime
 
+import duckdb
 import numpy as np
 import pyarrow as pa
 
@@ -26,7 +27,7 @@ from autolabel.data.types import Track
 from storage.atomic import remove_stale_staging, staged_folder, write_parquet
 from storage.frames import load_frame_index
 from storage.layout import Store, UnitFiles, check_name
-from storage.tracks import write_track_files
+from storage.tracks import read_tracks, write_track_files
 
 REVIEW_PREFIX = "review-"
 REVIEW_FILE = "review.parquet"
@@ -120,6 +121,19 @@ def write_correction(
         write_parquet(folder / REVIEW_FILE, pa.table(row, schema=REVIEW_SCHEMA))
         store.commit_staged(folder, dataset, sequence, unit)
     return Correction(unit, corrected, review)
+
+
+def read_corrections(conn: duckdb.DuckDBPyConnection, dataset: str, sequence: str) -> list[Track]:
+    """The latest correction of each corrected object of one sequence, by track id.
+
+    Review units only: the first boxes an import stores as human-reviewed (auto_label_kitti's
+    ``<run>.init``) are not corrections. Two corrections of one object (track ids come from its
+    first box, so a later run's track has the same id) give the later one.
+    """
+    latest: dict[int, Track] = {}
+    for track in read_tracks(conn, dataset, sequence, source="human_reviewed", unit_prefix=REVIEW_PREFIX):
+        latest[track.track_id] = track  # units sort by time: the last one read is the latest
+    return [latest[track_id] for track_id in sorted(latest)]
 
 
 def read_review(unit: UnitFiles) -> Review | None:

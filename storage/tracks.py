@@ -160,10 +160,12 @@ def read_tracks(
     source: BoxSource | None = None,
     run_id: str | None = None,
     round: int | None = None,
+    unit_prefix: str | None = None,
 ) -> list[Track]:
     """Committed tracks of one sequence, filtered by provenance; ordered by write unit, track id.
 
     ``None`` filters match anything (ground truth has run_id NULL: select it with source).
+    unit_prefix: only write units whose name starts so (the review units of storage.corrections).
     """
     where = ["dataset = ?", "sequence = ?"]
     params: list[object] = [dataset, sequence]
@@ -171,6 +173,9 @@ def read_tracks(
         if value is not None:
             where.append(f"{column} = ?")
             params.append(value)
+    if unit_prefix is not None:
+        where.append("starts_with(unit, ?)")
+        params.append(unit_prefix)
     condition = " AND ".join(where)
     heads = conn.sql(
         f"SELECT unit, track_id, category, source, run_id, model_id, num_boxes FROM tracks "

@@ -4,8 +4,8 @@
 2. ``pseudo_label``: every object of the unlabelled sequences is followed from its first box,
    by the offline labeller with the *last* pre-trained model as its motion prior (or, with
    ``pseudo_labeller="forward"``, by that model's own tracking, the paper's), giving pseudo labels.
-3. ``mixed_train``: a new model trained from scratch on labelled + pseudo-labelled pairs with
-   SEMIM's loss and delete-cut-paste.
+3. ``mixed_train``: a new model trained from scratch (or, ``mixed_init="parent"``, the parent
+   fine-tuned) on labelled + pseudo-labelled pairs with SEMIM's loss and delete-cut-paste.
 
 Each step takes and returns plain values (sequences, checkpoint paths), so an orchestrator can
 wrap each one as a task: the ``semim`` flow (flows.semim) chains them, one store run per step.
@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from autolabel.data.types import LabelledSequence
+from autolabel.model.config import ModelConfig
 from autolabel.semi import mixed_training
 from autolabel.semi import pseudo_label as labelling
 from autolabel.semi.config import SemimConfig
@@ -35,6 +36,17 @@ def semim_round_of(checkpoint: str | Path) -> int:
     if provenance.get("stage") == mixed_training.PROVENANCE_STAGE:
         return int(provenance.get("semim_round", 1))
     return 0
+
+
+def mixed_network(config: SemimConfig, parent: str | Path) -> ModelConfig:
+    """The network of the mixed stage: the parent's when fine-tuning it, else ``config.model``.
+
+    A fine-tuned model keeps its parent's layers whatever the preset's network is, so the cpu
+    SEMIM preset fine-tunes the shipped cpu-wide tracker (or a registered paper-size one).
+    """
+    if config.mixed_init == "parent" and Path(parent).is_file():
+        return load_checkpoint(parent).model_config
+    return config.model  # (mixed_training reports a missing parent with its file name)
 
 
 def pretrain(labelled: Sequence[LabelledSequence], config: SemimConfig, out: str | Path, progress: bool = True) -> Path:
@@ -80,13 +92,14 @@ def mixed_train(
     parent: str | Path,
     progress: bool = True,
 ) -> Path:
-    """Step 3: a new model trained from scratch on both sets; -> the checkpoint.
+    """Step 3: a new model trained from scratch on both sets, or the parent fine-tuned on them
+    (``config.mixed_init``); -> the checkpoint.
 
     parent: the model that made ``pseudo``; the new checkpoint records it and its round
     (the parent's round + 1).
     """
     result = mixed_training.mixed_train(
-        labelled, pseudo, config.model, config.mixed_config(), config, out,
+        labelled, pseudo, mixed_network(config, parent), config.mixed_config(), config, out,
         parent=parent, semim_round=semim_round_of(parent) + 1, progress=progress,
     )  # fmt: skip
     return result.checkpoint

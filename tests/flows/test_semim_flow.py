@@ -11,6 +11,7 @@ import pytest
 from autolabel.train.checkpoint import load_checkpoint
 from flows.semim import SemimRun, pretrain, semim
 from storage.connection import connect
+from storage.corrections import write_correction
 from storage.layout import Store
 from storage.models import get_model, list_models, model_lineage
 from storage.runs import list_runs, read_run
@@ -108,3 +109,24 @@ def test_a_run_resumed_after_its_pretraining_step_reuses_that_step(semim_run: tu
     assert result.pretrained_model == "semim-2.pretrain" and get_model(store, result.model_id).parent == first.model_id
     pretrain_run = read_run(store, "semim-2.pretrain")
     assert pretrain_run is not None and pretrain_run.status == "completed"
+
+
+def test_a_review_round_trains_on_the_corrected_tracks_of_the_unlabelled_set(semim_run: tuple[Store, SemimRun]) -> None:
+    """Round 2 after a person corrected one pseudo-labelled car: that track is labelled data now."""
+    store, result = semim_run
+    root, conn = str(store.root), connect(store)
+    pseudo = read_tracks(conn, UNLABELLED, "0001", source="pseudo", run_id=result.pseudo_run_id)[0]
+    truth = next(t for t in read_tracks(conn, UNLABELLED, "0001", source="ground_truth")
+                 if t.track_id == pseudo.track_id)  # fmt: skip
+    write_correction(store, UNLABELLED, "0001", pseudo, f"run-{result.pseudo_run_id}", truth.frames, truth.boxes,
+                     reviewer="test")  # fmt: skip
+    rounds = {
+        flag: semim(LABELLED, UNLABELLED, preset="tiny", pretrained_model=result.model_id, corrections=flag,
+                    run_id=f"review-{flag}", store_root=root)  # fmt: skip
+        for flag in (True, False)
+    }
+    assert rounds[True].metrics["mixed_corrected_tracks"] == 1 and rounds[False].metrics["mixed_corrected_tracks"] == 0
+    summaries = {flag: load_checkpoint(get_model(store, r.model_id).checkpoint).meta.provenance["labelled"]
+                 for flag, r in rounds.items()}  # fmt: skip
+    assert summaries[True]["sequences"] == ["0000", "0001"] and summaries[False]["sequences"] == ["0000"]
+    assert summaries[True]["pairs"] > summaries[False]["pairs"]

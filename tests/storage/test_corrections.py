@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from storage.connection import connect
-from storage.corrections import is_review_unit, write_correction
+from storage.corrections import is_review_unit, read_corrections, write_correction
 from storage.ingest import ingest_sources
 from storage.layout import MissingFromStore, Store, open_store
 from storage.sequence_snapshot import load_snapshot
@@ -76,3 +76,20 @@ def test_correction_of_a_sequence_not_ingested(store: Store) -> None:
     original = read_tracks(connect(store), "d", "s", run_id="r1")[0]
     with pytest.raises(MissingFromStore):
         write_correction(store, "d", "t", original, "run-r1", np.zeros(0, int), np.zeros((0, 7)), reviewer="x")
+
+
+def test_read_corrections_gives_the_latest_correction_of_each_object_and_no_imported_first_boxes(
+    store: Store,
+) -> None:
+    # An import's first boxes are human-reviewed too, but they are not corrections.
+    write_tracks(store, "d", "s", [random_track(7, [0])], "k.init", source="human_reviewed")
+    write_tracks(store, "d", "s", [random_track(3, [0, 1, 2], scored=True)], "r2", source="auto", model_id="m")
+    first, second = read_tracks(connect(store), "d", "s", source="auto")
+    box = np.array([[1.0, 2, 3, 1.5, 4.0, 1.6, 0.1]])
+    write_correction(store, "d", "s", first, "run-r1", np.array([0]), box, reviewer="alice")
+    assert [(t.track_id, t.run_id) for t in read_corrections(connect(store), "d", "s")] == [(3, "r1")]
+    later = write_correction(store, "d", "s", second, "run-r2", np.array([1]), box + 1, reviewer="bob")
+    [latest] = read_corrections(connect(store), "d", "s")
+    assert (latest.run_id, latest.source) == ("r2", "human_reviewed") and latest.frames.tolist() == [1]
+    np.testing.assert_array_equal(latest.boxes, later.track.boxes)
+    assert len(read_tracks(connect(store), "d", "s", source="human_reviewed")) == 3  # all kept, one read

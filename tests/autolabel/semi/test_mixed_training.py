@@ -18,6 +18,8 @@ from autolabel.semi.config import SemimConfig, semim_preset
 from autolabel.semi.delete_cut_paste import MotionAugmentConfig
 from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset, pseudo_pair_specs
 from autolabel.semi.mixed_training import MIXED_LOG_COLUMNS, mixed_train
+from autolabel.semi.pipeline import mixed_network
+from autolabel.semi.pipeline import mixed_train as pipeline_mixed_train
 from autolabel.semi.semim_objective import SemimObjective, per_set_weights, semim_loss
 from autolabel.train.augment import AugmentConfig
 from autolabel.train.checkpoint import load_checkpoint
@@ -206,6 +208,13 @@ def test_mixed_init_parent_fine_tunes_the_parent_and_refuses_another_network(sce
         mixed_train([labelled], [pseudo], other.model, train, other, tmp_path / "x.pt", parent=tmp_path / "parent.pt")
     with pytest.raises(InputError, match="needs the parent checkpoint"):
         mixed_train([labelled], [pseudo], config.model, train, config, tmp_path / "y.pt")
+    # The pipeline's step fine-tunes the parent's network whatever the preset's is (the cpu SEMIM
+    # preset on the shipped cpu-wide model); from scratch it trains the preset's.
+    assert mixed_network(other, tmp_path / "parent.pt") == config.model
+    assert mixed_network(replace(other, mixed_init="scratch"), tmp_path / "parent.pt") == other.model
+    stepped = pipeline_mixed_train([labelled], [pseudo], replace(other, train=train), tmp_path / "z.pt",
+                                   tmp_path / "parent.pt", progress=False)  # fmt: skip
+    assert load_checkpoint(stepped).model_config == config.model
 
 
 @pytest.mark.slow
