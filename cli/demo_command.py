@@ -8,9 +8,10 @@
    demo-unlabelled and demo-test;
 3. run the ``semim`` flow (Prefect's temporary server, nothing to set up) with the ``cpu``
    preset in offline mode: pre-train on the labelled set, pseudo-label the unlabelled set,
-   train a new model on both, then auto-label the unlabelled set with it;
-4. run the ``evaluate`` flow for the pre-trained and the SEMIM model on the unlabelled set
-   (how good the auto-labels are) and on the held-out test set, and print the table;
+   fine-tune the pre-trained model on both, then auto-label the unlabelled set with it;
+4. run the ``evaluate`` flow for the labellers without a network (zero motion, yaw ICP,
+   registration alone), the pre-trained and the SEMIM model on the unlabelled set (how good the
+   auto-labels are) and on the held-out test set, and print the table;
 5. say where the labels, the models and the runs are, and how to look at them.
 """
 
@@ -30,6 +31,8 @@ from storage.layout import Store, open_store
 
 LABELLED, UNLABELLED, TEST = "demo-labelled", "demo-unlabelled", "demo-test"
 CATEGORY = "Car"
+MODEL_FREE_ROWS = {"zero motion": "zero-motion", "yaw ICP": "icp", "registration (no model)": "registration"}
+"""The table's rows without a network, so that a reader sees what the learned models add."""
 
 
 @dataclass(frozen=True)
@@ -45,9 +48,14 @@ class DemoConfig:
     seed: int = 0
 
     def semim_overrides(self) -> dict[str, object]:
-        """SemimConfig overrides on top of the ``cpu`` preset: offline mode, Cars, shorter stages."""
+        """SemimConfig overrides on top of the ``cpu`` preset: offline mode, Cars, shorter stages.
+
+        The mixed stage fine-tunes the pre-trained model (as ``auto-label --adapt`` does): at the
+        demo's 300 steps a new network trained from scratch on both sets only caught up with it.
+        """
         return {
             "mode": "offline",
+            "mixed_init": "parent",
             "categories": [CATEGORY],
             "pretrain_epochs": self.epochs,
             "mixed_epochs": self.epochs,
@@ -95,14 +103,19 @@ def demo(
     run_id = f"demo-semim-{config.seed}"
     result = semim(LABELLED, UNLABELLED, "cpu", config.semim_overrides(), run_id=run_id,
                    store_root=str(store.root))  # fmt: skip
+    labellers: dict[str, dict[str, str]] = {name: {"model_free": free} for name, free in MODEL_FREE_ROWS.items()}
+    labellers["pre-trained (supervised)"] = {"model_id": result.pretrained_model}
+    labellers["SEMIM"] = {"model_id": result.model_id}
     rows: dict[str, dict[str, dict[str, float]]] = {}
-    for name, model_id in (("pre-trained (supervised)", result.pretrained_model), ("SEMIM", result.model_id)):
+    for name, labeller in labellers.items():
+        (tag,) = labeller.values()
         for dataset in (UNLABELLED, TEST):
-            evaluation = evaluate(dataset, model_id=model_id, category=CATEGORY,
-                                  run_id=f"{run_id}-eval-{dataset}-{model_id}", store_root=str(store.root))  # fmt: skip
+            evaluation = evaluate(dataset, category=CATEGORY, run_id=f"{run_id}-eval-{dataset}-{tag}",
+                                  store_root=str(store.root), **labeller)  # fmt: skip
             rows.setdefault(name, {})[dataset] = evaluation.metrics
 
-    typer.echo(f"\nOne Pass Evaluation of {CATEGORY}s (success / precision), models of SEMIM run {run_id!r}:")
+    typer.echo(f"\nOne Pass Evaluation of {CATEGORY}s (success / precision), models of SEMIM run {run_id!r}"
+               " (the models label with the offline labeller: network and registration):")
     typer.echo(format_rows(rows, [UNLABELLED, TEST]))
     typer.echo(
         f"\nauto-labels of {UNLABELLED}: run {result.label_run_id!r} in {store.root} "

@@ -37,7 +37,7 @@ from autolabel.data.types import CATEGORIES
 from autolabel.errors import InputError
 from autolabel.refine.model_selection import SelectionConfig, selection_from_metrics, selection_metrics
 from autolabel.refine.sequence_labeller import Labeller
-from autolabel.semi.config import SemimPreset
+from autolabel.semi.config import SemimPreset, semim_config
 from autolabel.sim.simulate import simulate_dataset
 from flows.auto_label import auto_label
 from flows.io_retries import IO_RETRIES
@@ -52,9 +52,22 @@ from storage.tracks import write_tracks
 
 SIMULATION_DONE = ".complete"
 ADAPT_MIXED_EPOCHS = 6
-"""Epochs of ``--adapt``'s mixed stage when it fine-tunes a model (``mixed_init="parent"``): about
-1.3 minutes each for a 154-frame, 15-track sequence on 2 cores, where the whole ``--adapt`` run
-took 590 s from a fresh store (the paper's 30 epochs from scratch took 36 minutes alone)."""
+"""Epochs of ``--adapt``'s mixed stage when it fine-tunes a model (``mixed_init="parent"``); the
+paper's 30 epochs from scratch took 36 minutes alone on a 154-frame, 15-track sequence."""
+ADAPT_STEPS_PER_EPOCH = 120
+"""At most this many optimiser steps per fine-tuning epoch, so that ``--adapt``'s time does not grow
+with the sequence: a 154-frame, 15-track sequence has 193 batches of pseudo pairs per epoch, about
+2.6 minutes with the cpu-wide model on 2 cores, which took the whole run past 20 minutes."""
+
+
+def fine_tuning(preset: SemimPreset, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``overrides`` with --adapt's fine-tuning stage beneath them: what they set wins, and a
+    preset's own smaller step limit (the tests' "tiny") is kept."""
+    train = dict(overrides.get("train", {}))
+    if "max_steps_per_epoch" not in train:
+        limit = semim_config(preset, overrides).train.max_steps_per_epoch
+        train["max_steps_per_epoch"] = min(ADAPT_STEPS_PER_EPOCH, limit or ADAPT_STEPS_PER_EPOCH)
+    return {"mixed_init": "parent", "mixed_epochs": ADAPT_MIXED_EPOCHS, **overrides, "train": train}
 
 
 @dataclass(frozen=True)
@@ -180,8 +193,9 @@ def auto_label_kitti(
                 if not trained and "categories" not in (config or {}):
                     raise InputError(init_path, f"no object of {', '.join(CATEGORIES)} to adapt to")
                 # From a model: fine-tune it for a few epochs (the paper's 30 from scratch take 36 minutes here).
-                tuning = {} if model_id is None else {"mixed_init": "parent", "mixed_epochs": ADAPT_MIXED_EPOCHS}
-                overrides = {"categories": trained, **tuning, **(config or {}), "mode": "offline"}
+                overrides = {"categories": trained, **(config or {}), "mode": "offline"}
+                if model_id is not None:
+                    overrides = fine_tuning(preset, overrides)
                 semim(source, dataset, preset, overrides,
                       unlabelled_sequences=[sequence], init_run_id=init_run, to_end=True,
                       pretrained_model=model_id, keyframes=keyframes, label_to_end=to_end,

@@ -8,20 +8,37 @@ LiDAR frame, metres.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import torch
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
+from autolabel.baselines import IcpTracker, ZeroMotionTracker
 from autolabel.data.types import LabelledSequence, Track
 from autolabel.errors import InputError
 from autolabel.metrics import aggregate, evaluate_sequence, report_to_dict
 from autolabel.refine.sequence_labeller import Labeller, label_sequence
-from autolabel.tracking import TrackingConfig
+from autolabel.tracking import Tracker, TrackingConfig
 from autolabel.train.checkpoint import load_tracker
 from flows.tasks_store import read_init_tracks
 from storage.frames import read_sequence
 from storage.layout import Store
+
+ModelFree = Literal["zero-motion", "icp", "registration"]
+"""Labellers without a network: the two baseline trackers (followed frame to frame, as the
+network is) and the offline labeller on registration alone."""
+
+
+def model_free_labeller(name: ModelFree) -> tuple[Tracker | None, Labeller]:
+    """The tracker and labeller that ``name`` stands for (label_sequence's arguments)."""
+    if name == "zero-motion":
+        return ZeroMotionTracker(), "online"
+    if name == "icp":
+        return IcpTracker(), "online"
+    if name == "registration":
+        return None, "registration"
+    raise InputError(None, f"unknown model-free labeller {name!r}; expected zero-motion, icp or registration")
 
 
 @task(cache_policy=NO_CACHE)
@@ -37,15 +54,20 @@ def auto_label_sequence(
     device: str = "cpu",
     threads: int = 1,
     labeller: Labeller = "offline",
+    model_free: ModelFree | None = None,
 ) -> list[Track]:
     """Label one stored sequence from its init tracks (run ``init_run_id``'s, else ground truth).
 
     checkpoint: the tracker's weights; None with the model-free "registration" labeller.
+    model_free: label without a network instead (checkpoint and labeller are then not read).
     """
     # A fixed, small torch pool: tasks run side by side, and oversubscribed cores slow torch 10x.
     torch.set_num_threads(threads)
     init = read_init_tracks.fn(store, dataset, sequence, init_run_id)
-    tracker = None if checkpoint is None or labeller == "registration" else load_tracker(checkpoint, device)
+    if model_free is not None:
+        tracker, labeller = model_free_labeller(model_free)
+    else:
+        tracker = None if checkpoint is None or labeller == "registration" else load_tracker(checkpoint, device)
     config = TrackingConfig(ensemble_frames=3 if ensemble else 2)
     sweeps = read_sequence(store, dataset, sequence)
     return label_sequence(sweeps, init, tracker, config, keyframes, to_end, labeller)

@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from autolabel.train.checkpoint import load_checkpoint
 from cli import build_app
+from cli.demo_command import MODEL_FREE_ROWS as ROWS
 from storage.connection import connect
 from storage.layout import open_store
 from storage.models import get_model
@@ -22,7 +24,7 @@ TINY = ["--labelled-sequences", "1", "--unlabelled-sequences", "1", "--test-sequ
 def _scores(out: str) -> dict[str, list[float]]:
     """The table rows: model -> [success, precision] per dataset column."""
     rows = {}
-    for name in ("pre-trained (supervised)", "SEMIM"):
+    for name in (*ROWS, "pre-trained (supervised)", "SEMIM"):
         line = next(line for line in out.splitlines() if line.startswith(name + " "))
         rows[name] = [float(x) for x in re.findall(r"\d+\.\d", line[len(name) :])]
     return rows
@@ -40,7 +42,8 @@ def test_demo_runs_semim_labels_the_unlabelled_set_and_reruns_idempotently(
     scores = _scores(first.stdout)
     store = open_store(tmp_path / "store")
     # Each cell is the evaluation run the demo recorded for that model and dataset, rounded.
-    models = {"pre-trained (supervised)": "demo-semim-0.pretrain", "SEMIM": "demo-semim-0.mixed"}
+    models = {"pre-trained (supervised)": "demo-semim-0.pretrain", "SEMIM": "demo-semim-0.mixed", **ROWS}
+    assert set(ROWS.values()) == {"zero-motion", "icp", "registration"}
     for name, model_id in models.items():
         recorded = []
         for dataset in ("demo-unlabelled", "demo-test"):
@@ -52,6 +55,9 @@ def test_demo_runs_semim_labels_the_unlabelled_set_and_reruns_idempotently(
 
     assert read_run(store, "demo-semim-0").status == "completed"
     assert get_model(store, "demo-semim-0.mixed").parent == "demo-semim-0.pretrain"
+    # The SEMIM model is the pre-trained one fine-tuned: the same network, trained on.
+    tuned = load_checkpoint(get_model(store, "demo-semim-0.mixed").checkpoint)
+    assert tuned.meta.provenance["semim_config"]["mixed_init"] == "parent"
     gt = read_tracks(connect(store), "demo-unlabelled", "0000", source="ground_truth")
     labels = read_tracks(connect(store), "demo-unlabelled", "0000", run_id="demo-semim-0.label")
     assert {t.track_id for t in gt if t.category == "Car"} <= {t.track_id for t in labels}

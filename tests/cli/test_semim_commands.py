@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 from autolabel.data.kitti import read_calib, read_labels
 from autolabel.train.checkpoint import load_checkpoint
 from cli import build_app, semim_commands
+from flows.auto_label_kitti import ADAPT_MIXED_EPOCHS
 from storage.connection import connect
 from storage.datasets import list_datasets
 from storage.layout import Store
@@ -126,6 +127,7 @@ def test_adapt_a_model_to_a_kitti_sequence_on_generated_simulated_data(
     # Adapted to the categories of the init labels (not only SEMIM's default, Cars).
     semim_config = load_checkpoint(adapted.checkpoint).meta.provenance["semim_config"]
     assert list(semim_config["categories"]) == sorted({t.category for t in init_tracks})
+    assert semim_config["mixed_init"] == "parent" and semim_config["mixed_epochs"] == ADAPT_MIXED_EPOCHS
     # Model selection: the model it started from labelled the sequence too; the run record holds
     # both label-free scores and the choice, and the file holds the chosen run's labels.
     metrics = read_run(store, "cli-adapt").metrics

@@ -11,17 +11,26 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from prefect.exceptions import ParameterTypeError
 
+from autolabel.baselines import IcpTracker, ZeroMotionTracker
 from autolabel.data.kitti import read_calib, read_labels, write_labels
+from autolabel.data.types import LabelledSequence
 from autolabel.errors import InputError
 from autolabel.iou import center_distance, iou_3d
 from autolabel.metrics import precision, success
 from autolabel.refine.keyframes import keyframe_track, select_keyframes
+from autolabel.refine.offline_labeller import label_offline
+from autolabel.semi.config import semim_config
+from autolabel.tracking import TrackingConfig, request_from_first_box
+from autolabel.tracking import track as track_all
 from flows.auto_label import auto_label
-from flows.auto_label_kitti import auto_label_kitti
+from flows.auto_label_kitti import ADAPT_MIXED_EPOCHS, ADAPT_STEPS_PER_EPOCH, auto_label_kitti, fine_tuning
 from flows.auto_label_schedule import auto_label_new
 from flows.evaluate import evaluate
+from flows.tasks_track import model_free_labeller, score_predictions
 from storage.connection import connect
+from storage.frames import read_sequence
 from storage.ingest import ingest_kitti
 from storage.layout import Store
 from storage.runs import read_run
@@ -130,6 +139,39 @@ def test_evaluating_stored_ground_truth_scores_100_and_a_model_scores_every_trac
     assert record is not None and record.metrics == scored.metrics
 
 
+def test_model_free_labellers_are_evaluated_as_the_library_tracks_and_scores_them(store: Store) -> None:
+    """The demo's zero-motion / ICP / registration rows: the flow's figure is the library's own.
+
+    Cars only and no 3-frame ensembling, because ICP registers every box one by one (it is slow).
+    """
+    gt = [t for t in truth(store) if t.category == "Car"]
+    sequence = read_sequence(store, LABELLED, "0000")
+    requests = [request_from_first_box(sequence, t, False) for t in gt]
+    pairwise = TrackingConfig(ensemble_frames=2)
+    direct = {
+        "icp": track_all(requests, IcpTracker(), pairwise, progress=False),
+        "zero-motion": track_all(requests, ZeroMotionTracker(), pairwise, progress=False),
+        "registration": label_offline(requests, None),
+    }
+    scores = {}
+    for name, tracks in direct.items():
+        flowed = evaluate(LABELLED, model_free=name, category="Car", ensemble=False, run_id=f"ev-{name}",
+                          store_root=str(store.root))  # fmt: skip
+        expected = score_predictions.fn([LabelledSequence(sequence, gt)], {"0000": tracks}, ["Car"])
+        assert flowed.metrics["success"] == pytest.approx(expected["mean"]["success"])
+        assert flowed.metrics["precision"] == pytest.approx(expected["mean"]["precision"])
+        assert flowed.metrics["tracks"] == len(gt)
+        scores[name] = flowed.metrics["success"]
+    # Simulated objects move: holding the first box still is the worst of the three.
+    assert scores["zero-motion"] < min(scores["icp"], scores["registration"])
+    with pytest.raises(InputError, match="give exactly one of"):
+        evaluate(LABELLED, model_id=MODEL, model_free="icp", store_root=str(store.root))
+    with pytest.raises(ParameterTypeError, match="model_free: Input should be 'zero-motion', 'icp' or"):
+        evaluate(LABELLED, model_free="ransac", store_root=str(store.root))  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="unknown model-free labeller 'ransac'"):
+        model_free_labeller("ransac")  # type: ignore[arg-type]
+
+
 @pytest.mark.slow
 def test_the_schedule_labels_each_ingest_once(store: Store, sim_root: Path) -> None:
     root = str(store.root)
@@ -178,3 +220,15 @@ def test_a_first_boxes_init_file_is_followed_to_the_sequence_end(store: Store, s
     assert sorted(predicted) == sorted(t.track_id for t in gt)
     for track in gt:
         np.testing.assert_array_equal(predicted[track.track_id].frames, np.arange(track.frames[0], 12))
+
+
+def test_adapt_fine_tunes_for_a_bounded_number_of_steps_and_a_given_config_wins() -> None:
+    tuned = fine_tuning("cpu", {"categories": ["Car"], "mode": "offline"})
+    assert tuned["mixed_init"] == "parent" and tuned["mixed_epochs"] == ADAPT_MIXED_EPOCHS
+    assert tuned["train"] == {"max_steps_per_epoch": ADAPT_STEPS_PER_EPOCH} and tuned["categories"] == ["Car"]
+    assert semim_config("cpu", tuned).mixed_config().max_steps_per_epoch == ADAPT_STEPS_PER_EPOCH
+    assert fine_tuning("tiny", {})["train"] == {"max_steps_per_epoch": 2}  # the preset's smaller limit stays
+    given = fine_tuning("cpu", {"mixed_epochs": 2, "mixed_init": "scratch", "train": {"lr": 1e-4}})
+    assert given["mixed_epochs"] == 2 and given["mixed_init"] == "scratch"
+    assert given["train"] == {"lr": 1e-4, "max_steps_per_epoch": ADAPT_STEPS_PER_EPOCH}
+    assert fine_tuning("cpu", {"train": {"max_steps_per_epoch": 500}})["train"] == {"max_steps_per_epoch": 500}
