@@ -103,12 +103,15 @@ def demo(
     run_id = f"demo-semim-{config.seed}"
     result = semim(LABELLED, UNLABELLED, "cpu", config.semim_overrides(), run_id=run_id,
                    store_root=str(store.root))  # fmt: skip
-    labellers: dict[str, dict[str, str]] = {name: {"model_free": free} for name, free in MODEL_FREE_ROWS.items()}
+    # Frame-to-frame baselines as bench_offline_labeller scores them: no 3-frame ensembling.
+    labellers: dict[str, dict[str, object]] = {
+        name: {"model_free": free, "ensemble": False} for name, free in MODEL_FREE_ROWS.items()
+    }
     labellers["pre-trained (supervised)"] = {"model_id": result.pretrained_model}
     labellers["SEMIM"] = {"model_id": result.model_id}
     rows: dict[str, dict[str, dict[str, float]]] = {}
     for name, labeller in labellers.items():
-        (tag,) = labeller.values()
+        tag = labeller.get("model_free") or labeller["model_id"]
         for dataset in (UNLABELLED, TEST):
             evaluation = evaluate(dataset, category=CATEGORY, run_id=f"{run_id}-eval-{dataset}-{tag}",
                                   store_root=str(store.root), **labeller)  # fmt: skip

@@ -85,11 +85,15 @@ def semim_command(
     ] = None,
     pretrain: Annotated[bool, typer.Option("--pretrain", help="Pre-train on --labeled instead.")] = False,
     to_end: Annotated[bool, typer.Option("--to-end", help="Pseudo-label each object to the last frame.")] = False,
+    corrections: Annotated[
+        bool, typer.Option("--corrections/--no-corrections", help="Train on --unlabeled's corrected tracks too.")
+    ] = True,
     config: ConfigOption = None,
     store: StoreRootOption = DEFAULT_STORE_ROOT,
     run_id: RunIdOption = None,
 ) -> None:
-    """SEMIM: pre-train on --labeled, pseudo-label --unlabeled, train a new model on both."""
+    """SEMIM: pre-train on --labeled, pseudo-label --unlabeled, train a new model on both (and on the
+    tracks of --unlabeled that review corrected)."""
     from flows.pretrained import default_model
     from flows.semim import semim  # imported here: Prefect and the flows load in seconds
 
@@ -101,7 +105,7 @@ def semim_command(
         result = semim(
             labeled, unlabeled, preset.value, read_overrides(config), split_names(labeled_sequences),
             split_names(unlabeled_sequences), to_end=to_end, pretrained_model=pretrained,
-            run_id=run_id, store_root=str(store),
+            corrections=corrections, run_id=run_id, store_root=str(store),
         )  # fmt: skip
     except RunConflict as error:
         raise InputError(None, str(error)) from error

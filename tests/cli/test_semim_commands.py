@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +55,7 @@ def semim_model(cli, store: Store) -> str:
                          "--pretrain", "--run-id", "cli-semim")  # fmt: skip
     assert code == 0, err
     assert "model cli-semim.mixed (from cli-semim.pretrain)" in out and "pseudo_tracks" in out
+    assert re.search(r"mixed_corrected_tracks 0(,|$)", out, re.M)  # nothing of "unl" was corrected yet
     return "cli-semim.mixed"
 
 
@@ -65,6 +67,7 @@ def test_semim_trains_and_registers_the_mixed_model(semim_model: str, store: Sto
     assert record is not None and (record.flow, record.status, record.parameters["preset"]) == (
         "semim", "completed", "tiny",
     )  # fmt: skip
+    assert record.parameters["corrections"] is True  # --corrections is the default
 
 
 def test_auto_label_a_stored_dataset_with_keyframes(cli, semim_model: str, store: Store) -> None:
