@@ -20,7 +20,7 @@ one step), the latter also split by the points inside the first box.
     .venv/bin/python benchmarks/bench_offline_labeller.py [--checkpoint CKPT] [--out benchmarks/out/offline]
     .venv/bin/python benchmarks/bench_offline_labeller.py --speed   # wall time on a 154-frame, 15-track sequence
 
-The network is the shipped checkpoint (autolabel/pretrained/m2track_cpu.pt) unless --checkpoint
+The network is the shipped checkpoint (autolabel/pretrained/m2track_cpu_wide.pt) unless --checkpoint
 names another. Prints one table per data set and writes them, with wall times, to OUT/offline.json.
 """
 

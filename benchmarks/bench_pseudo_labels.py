@@ -18,7 +18,7 @@ share above 0.5.
 
     .venv/bin/python benchmarks/bench_pseudo_labels.py [--checkpoint CKPT] [--sequences 2 --frames 60]
 
-The network is the shipped checkpoint (autolabel/pretrained/m2track_cpu.pt) unless --checkpoint
+The network is the shipped checkpoint (autolabel/pretrained/m2track_cpu_wide.pt) unless --checkpoint
 names another. Writes OUT/pseudo_labels.json (atomically).
 """
 

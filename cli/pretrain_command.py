@@ -5,7 +5,7 @@
 Simulates the fixed training set (16 sequences x 80 sweeps of Car, Van, Pedestrian and Cyclist
 traffic, seed 20240), trains the cpu-wide preset for --steps optimiser steps with the trainer of
 `autolabel train`, scores it on the fixed held-out set (2 x 40 sweeps, seed 90417: OPE Success /
-Precision and the median one-step centre error) and writes one checkpoint of about 2.3 MB with
+Precision and the median one-step centre error) and writes one checkpoint of about 3.7 MB with
 weights, configs, data fingerprints, metrics and this recipe (autolabel.pretrained.recipe). The
 default budget (4500 steps) runs about 85 minutes on one thread of a 2-core CPU. The flows register the
 file at the default --out on first use (flows.pretrained); commit it when it is rebuilt.

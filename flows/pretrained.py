@@ -1,9 +1,9 @@
 """The shipped tracker as a model of the store, registered on first use.
 
-    model_id = shipped_model(store)        # "pretrained-cpu-<first 12 hex of its sha256>"
+    model_id = shipped_model(store)        # "pretrained-cpu-wide-<first 12 hex of its sha256>"
     model_id = default_model(model_id, checkpoint, store_root)   # the flows' fallback
 
-``autolabel/pretrained/m2track_cpu.pt`` (rebuilt by ``autolabel pretrain``) is the model that
+``autolabel/pretrained/m2track_cpu_wide.pt`` (rebuilt by ``autolabel pretrain``) is the model that
 ``auto_label`` and ``auto_label_kitti`` use when given neither a model id nor a checkpoint, and
 that SEMIM adaptation (``auto-label --adapt``, the ``semim`` command) starts from instead of
 pre-training. Its id is named by its content, so the same file is one model in every store and
@@ -30,7 +30,7 @@ _READ_CHUNK = 1 << 20
 
 
 def shipped_model_id(checkpoint: Path) -> str:
-    """``pretrained-cpu-<first 12 hex digits of the file's sha256>``: the same bytes, the same id."""
+    """``pretrained-cpu-wide-<first 12 hex digits of the file's sha256>``: the same bytes, the same id."""
     digest = hashlib.sha256()
     with open(checkpoint, "rb") as handle:
         while chunk := handle.read(_READ_CHUNK):

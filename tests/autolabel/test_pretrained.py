@@ -1,4 +1,4 @@
-"""The shipped tracker (autolabel/pretrained/m2track_cpu.pt): package data that loads and scores as recorded."""
+"""The shipped tracker (autolabel/pretrained/m2track_cpu_wide.pt): package data that loads and scores as recorded."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import torch
 from autolabel.data.types import CATEGORIES
 from autolabel.errors import ConfigError
 from autolabel.model.config import model_preset
-from autolabel.pretrained import shipped_checkpoint
+from autolabel.pretrained import SHIPPED_PRESET, shipped_checkpoint
 from autolabel.pretrained.evaluation import sequences_fingerprint
 from autolabel.pretrained.recipe import PretrainRecipe, eval_set, recipe_from, score
 from autolabel.train.checkpoint import LoadedCheckpoint, load_checkpoint
@@ -40,7 +40,7 @@ def test_the_shipped_checkpoint_is_a_small_self_describing_cpu_model_of_all_four
     shipped: LoadedCheckpoint,
 ) -> None:
     assert shipped_checkpoint().stat().st_size < 5e6
-    assert shipped.model_config == model_preset("cpu")
+    assert shipped.model_config == model_preset(SHIPPED_PRESET)
     assert shipped.meta.data.categories == CATEGORIES and shipped.meta.data.fingerprint
     recipe = recipe_from(shipped.meta.provenance)
     assert shipped.meta.epoch == min(recipe.epochs, recipe.steps)

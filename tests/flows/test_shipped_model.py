@@ -21,7 +21,7 @@ from storage.layout import Store, open_store
 from storage.models import get_model, list_models
 from tests.flows.conftest import LABELLED, make_flow_store, store_listing
 
-SHIPPED_ID = re.compile(r"pretrained-cpu-[0-9a-f]{12}")
+SHIPPED_ID = re.compile(r"pretrained-cpu-wide-[0-9a-f]{12}")
 
 
 @pytest.fixture
@@ -35,7 +35,7 @@ def tiny_checkpoint(tmp_path: Path) -> Path:
 def test_registering_twice_gives_one_model_row_and_the_same_content_named_id(tmp_path: Path, tiny_checkpoint: Path):
     store = open_store(tmp_path / "store")
     first = shipped_model(store, tiny_checkpoint)
-    assert first == f"pretrained-cpu-{hashlib.sha256(tiny_checkpoint.read_bytes()).hexdigest()[:12]}"
+    assert first == f"pretrained-cpu-wide-{hashlib.sha256(tiny_checkpoint.read_bytes()).hexdigest()[:12]}"
     before = store_listing(store)
     assert shipped_model(store, tiny_checkpoint) == first
     assert store_listing(store) == before  # nothing written the second time
@@ -52,7 +52,7 @@ def test_a_missing_shipped_file_is_one_clear_input_error(tmp_path: Path) -> None
         shipped_model(open_store(tmp_path / "store"), tmp_path / "absent.pt")
 
 
-def test_the_shipped_file_is_named_pretrained_cpu_and_its_hash() -> None:
+def test_the_shipped_file_is_named_pretrained_cpu_wide_and_its_hash() -> None:
     assert SHIPPED_ID.fullmatch(shipped_model_id(shipped_checkpoint()))
 
 
