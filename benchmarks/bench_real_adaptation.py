@@ -125,7 +125,13 @@ def main() -> None:
                 for name in ("after", "selected")
             ]
             print(f"{key.strip('_') or 'all':<14}{cells[0]:>16}{cells[1]:>26}{cells[2]:>26}")
-        print(f"selection kept: {picks}; adaptation took {spread(minutes)} min per seed")
+        # Did the label-free pick match the truth (the better Success), and what did it cost at worst?
+        better = ["adapted" if r["success"] > before["success"] else "starting" for r in rows["after"]]
+        agreed = sum(p == b for p, b in zip(picks, better, strict=True))
+        worst = min(r["success"] - before["success"] for r in rows["selected"])
+        results[dataset].update(agreed=agreed, worst_selected_minus_before=worst)
+        print(f"selection kept: {picks}; it agreed with the truth in {agreed} of {len(picks)}; selected - before "
+              f"Success at worst {worst:+.1f}; adaptation took {spread(minutes)} min per seed")
     summary = {"settings": {k: str(v) for k, v in vars(args).items()}, "shipped_model": shipped,
                "results": results, "minutes": (time.perf_counter() - started) / 60}  # fmt: skip
     (args.out / "real_adaptation.json").write_text(json.dumps(summary, indent=2))
