@@ -56,8 +56,9 @@ ADAPT_MIXED_EPOCHS = 6
 paper's 30 epochs from scratch took 36 minutes alone on a 154-frame, 15-track sequence."""
 ADAPT_STEPS_PER_EPOCH = 120
 """At most this many optimiser steps per fine-tuning epoch, so that ``--adapt``'s time does not grow
-with the sequence: a 154-frame, 15-track sequence has 193 batches of pseudo pairs per epoch, about
-2.6 minutes with the cpu-wide model on 2 cores, which took the whole run past 20 minutes."""
+with the sequence. A 154-frame, 15-track sequence has 193 batches of pseudo pairs per epoch; with
+the shipped cpu-wide model on 2 cores a step takes 0.87 s, so 6 full epochs alone would be 17
+minutes. Capped, the whole run took 13.8 minutes (6 epochs of 102-107 s)."""
 
 
 def fine_tuning(preset: SemimPreset, overrides: dict[str, Any]) -> dict[str, Any]:
