@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -20,7 +21,8 @@ def test_a_tiny_pretrain_writes_weights_configs_fingerprints_and_metrics(tmp_pat
     out = tmp_path / "m.pt"
     result = CliRunner().invoke(build_app(), ["pretrain", "--out", str(out), *TINY])
     assert result.exit_code == 0, result.output
-    assert f"{out}: 0." in result.stdout and "heldout_success" in result.stdout
+    assert re.search(rf"{re.escape(str(out))}: \d+\.\d MB in \d+ s; loss ", result.stdout), result.stdout
+    assert "heldout_success" in result.stdout
     loaded = load_checkpoint(out)
     meta = loaded.meta
     assert (meta.epoch, meta.data.categories, meta.optimizer_state) == (1, CATEGORIES, None)
