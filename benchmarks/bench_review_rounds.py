@@ -99,18 +99,21 @@ def label_quality(store: Store, run_id: str, sequences: list[str]) -> dict[str, 
 def review_worst_frames(store: Store, run_id: str, sequences: list[str], share: float) -> dict[str, float]:
     """Correct the queue's worst ``share`` of run ``run_id``'s frames from the truth; -> what it did."""
     conn = connect(store)
-    frames = {(s, int(f)) for s in sequences for t in read_tracks(conn, UNLABELLED, s, run_id=run_id) for f in t.frames}
+    # Each sequence's labels and truth, read once (not once per queued frame and edited track).
+    labels = {s: {t.track_id: t for t in read_tracks(conn, UNLABELLED, s, run_id=run_id)} for s in sequences}
+    truth = {s: truth_by_track(store, s) for s in sequences}
+    frames = {(s, int(f)) for s in sequences for t in labels[s].values() for f in t.frames}
     queue = review_queue(conn, math.ceil(share * len(frames)), dataset=UNLABELLED, category=CATEGORY, run_id=run_id,
                          store=store)  # fmt: skip
     edits: dict[tuple[str, int], dict[int, np.ndarray]] = defaultdict(dict)
     before = []
     for item in queue:
-        gt = truth_by_track(store, item.sequence).get(item.lowest_track_id)
+        gt = truth[item.sequence].get(item.lowest_track_id)
         if gt is None or item.frame not in gt.frames:
             continue  # the object is not there in the truth: a person would delete the box (not done here)
         edits[(item.sequence, item.lowest_track_id)][item.frame] = gt.boxes[np.searchsorted(gt.frames, item.frame)]
     for (sequence, track_id), boxes in edits.items():
-        original = next(t for t in read_tracks(conn, UNLABELLED, sequence, run_id=run_id) if t.track_id == track_id)
+        original = labels[sequence][track_id]
         corrected = original.boxes.copy()
         for frame, box in boxes.items():
             at = int(np.searchsorted(original.frames, frame))
