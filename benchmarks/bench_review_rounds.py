@@ -8,9 +8,9 @@ On simulated data with hidden ground truth (Cars):
 2. review: the store's review queue (storage.review_queue, what the review page lists) over
    r1.label, worst confidence first; the worst ``--review-share`` of its labelled frames are
    "corrected" from the hidden truth: the box the queue names is set to the true box, and each
-   touched track is saved through storage.corrections.write_correction (what the page's save
-   does);
-3. round 2: SEMIM again from round 1's model, the corrections labelled data of the mixed stage
+   touched track is saved through storage.corrections.write_correction as the page's save does
+   (the corrected boxes reviewed, the others keeping their scores);
+3. round 2: SEMIM again from round 1's model, the corrections in place of their objects' pseudo tracks
    (run r2), and a control with the same steps that leaves them out (run r2-control).
 
 Each label run is scored against the hidden truth by the ``evaluate`` flow (OPE Success /
@@ -114,13 +114,14 @@ def review_worst_frames(store: Store, run_id: str, sequences: list[str], share: 
         edits[(item.sequence, item.lowest_track_id)][item.frame] = gt.boxes[np.searchsorted(gt.frames, item.frame)]
     for (sequence, track_id), boxes in edits.items():
         original = labels[sequence][track_id]
-        corrected = original.boxes.copy()
+        corrected, reviewed = original.boxes.copy(), np.zeros(len(original), dtype=bool)
         for frame, box in boxes.items():
             at = int(np.searchsorted(original.frames, frame))
             before.append(float(iou_3d(original.boxes[at], box)))
-            corrected[at] = box
+            corrected[at], reviewed[at] = box, True
+        # As the page saves: the corrected boxes are reviewed, the rest keep their scores.
         write_correction(store, UNLABELLED, sequence, original, run_unit(run_id), original.frames, corrected,
-                         reviewer="bench_review_rounds (hidden truth)")  # fmt: skip
+                         reviewer="bench_review_rounds (hidden truth)", reviewed=reviewed)  # fmt: skip
     return {"queued_frames": float(len(queue)), "labelled_frames": float(len(frames)),
             "corrected_boxes": float(len(before)), "corrected_tracks": float(len(edits)),
             "iou_before_correction": float(np.mean(before)) if before else math.nan}  # fmt: skip

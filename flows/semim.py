@@ -24,6 +24,7 @@ from autolabel.config import config_to_dict
 from autolabel.errors import InputError
 from autolabel.semi.config import SemimPreset, semim_config
 from autolabel.semi.pipeline import mixed_network
+from autolabel.semi.reviewed_labels import apply_corrections
 from flows.auto_label import auto_label
 from flows.fan_out import map_sequences
 from flows.run_records import begin_run, child_run_id
@@ -171,8 +172,10 @@ def mixed_train(
     """Train a new model from scratch (or fine-tune the parent: config ``mixed_init``) on
     ``labelled``'s ground truth and run ``pseudo_run_id``'s pseudo labels of ``unlabelled``
     (SEMIM's loss); returns the registered model id. corrections: the corrected tracks of
-    ``unlabelled`` (the review page's saves) are labelled data too; the model's metrics count
-    them (``corrected_tracks``)."""
+    ``unlabelled`` (the review page's saves) replace their objects' pseudo tracks: labelled data
+    where a person reviewed every box, else pseudo tracks whose reviewed boxes are certain
+    (autolabel.semi.reviewed_labels); the model's metrics count them (``corrected_tracks``,
+    ``reviewed_boxes``)."""
     run = begin_run("mixed_train", run_id, store_root)
     model_id = model_id or run.run_id
     if run.completed:
@@ -187,11 +190,12 @@ def mixed_train(
             data = read_labelled(run.store, labelled, dataset_sequences(run.store, labelled, labelled_sequences))
             names = dataset_sequences(run.store, unlabelled, unlabelled_sequences)
             pseudo = read_labelled(run.store, unlabelled, names, run_id=pseudo_run_id, source="pseudo")
-            reviewed = read_reviewed(run.store, unlabelled, names) if corrections else []
+            reviewed = apply_corrections(pseudo, read_reviewed(run.store, unlabelled, names) if corrections else [])
             out = model_checkpoint_path(run.store, model_id)
-            checkpoint, metrics = mixed_train_model(data + reviewed, pseudo, semim, out, parent.checkpoint,
-                                                    run.settings.progress)  # fmt: skip
-            metrics = {**metrics, "corrected_tracks": float(sum(len(s.tracks) for s in reviewed))}
+            checkpoint, metrics = mixed_train_model(data + reviewed.labelled, reviewed.pseudo, semim, out,
+                                                    parent.checkpoint, run.settings.progress)  # fmt: skip
+            metrics = {**metrics, "corrected_tracks": float(reviewed.corrected_tracks),
+                       "reviewed_boxes": float(reviewed.reviewed_boxes)}  # fmt: skip
             model = store_model(run.store, model_id, checkpoint, config_to_dict(semim), parent_model,
                                 [labelled, unlabelled], metrics, run.run_id)  # fmt: skip
         _own_model(model, run.run_id)
@@ -248,7 +252,8 @@ def semim(
             metrics = {
                 **_prefixed("pretrain", require_model(run.store, parent).metrics, ("loss",)),
                 **_prefixed("pseudo", pseudo.metrics, ("sequences", "tracks", "boxes", "mean_score")),
-                **_prefixed("mixed", require_model(run.store, model_id).metrics, ("loss", "corrected_tracks")),
+                **_prefixed("mixed", require_model(run.store, model_id).metrics,
+                            ("loss", "corrected_tracks", "reviewed_boxes")),
             }
             if offline:
                 labels = auto_label(unlabelled, model_id=model_id, sequences=unlabelled_sequences,

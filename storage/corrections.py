@@ -9,7 +9,9 @@ A correction is its own write unit, committed like every other one (staged, then
 The corrected track keeps the numeric track id, run id and model id of the track it corrects,
 so ``read_tracks(conn, D, S, source="human_reviewed")`` hands SEMIM each reviewed track next
 to its provenance, and the review queue can leave reviewed tracks out by (run id, track id).
-Boxes a person confirmed carry no score: like ground truth, they are certain. Unit names sort
+Boxes a person reviewed (moved, drew or accepted) carry no score: like ground truth, they are
+certain. The boxes of the track they left as they were keep the score the corrected track gave
+them, so SEMIM trusts only what a person checked (autolabel.semi.reviewed_labels). Unit names sort
 by time, so of two corrections of one track the later sorts last.
 """
 
@@ -29,6 +31,8 @@ from storage.frames import load_frame_index
 from storage.layout import Store, UnitFiles, check_name
 from storage.tracks import read_tracks, write_track_files
 
+UNCHANGED_TOLERANCE = 1e-4
+"""An unreviewed box equals the track's own within this (m, rad): the API sends boxes rounded to 1e-6."""
 REVIEW_PREFIX = "review-"
 REVIEW_FILE = "review.parquet"
 REVIEW_SCHEMA = pa.schema(
@@ -78,12 +82,15 @@ def write_correction(
     reviewer: str,
     category: str | None = None,
     comment: str | None = None,
+    reviewed: np.ndarray | None = None,
 ) -> Correction:
     """Commit the corrected boxes of ``original`` (a track of ``original_unit``) as a review unit.
 
     frames: (T,) int, strictly increasing, inside the sequence; boxes: (T, 7) LiDAR-frame boxes.
-    ValueError for frames outside the sequence, non-finite numbers or non-positive sizes;
-    MissingFromStore for a sequence that is not ingested.
+    reviewed: (T,) bool, the boxes a person reviewed (None: all). A box not reviewed must be one of
+    ``original``'s, unchanged, and keeps its score.
+    ValueError for frames outside the sequence, non-finite numbers, non-positive sizes or an
+    unreviewed box that is not the original's; MissingFromStore for a sequence that is not ingested.
     """
     index = load_frame_index(store, check_name("dataset", dataset), check_name("sequence", sequence))
     frames = np.asarray(frames, dtype=np.int64)
@@ -99,6 +106,7 @@ def write_correction(
         category=category or original.category,
         frames=frames,
         boxes=boxes,
+        scores=_scores_of_unreviewed(original, frames, boxes, reviewed),
         source="human_reviewed",
         run_id=original.run_id,
         model_id=original.model_id,
@@ -121,6 +129,27 @@ def write_correction(
         write_parquet(folder / REVIEW_FILE, pa.table(row, schema=REVIEW_SCHEMA))
         store.commit_staged(folder, dataset, sequence, unit)
     return Correction(unit, corrected, review)
+
+
+def _scores_of_unreviewed(
+    original: Track, frames: np.ndarray, boxes: np.ndarray, reviewed: np.ndarray | None
+) -> np.ndarray | None:
+    """(T,) scores of the corrected track: NaN (stored as null) for reviewed boxes, the original's
+    score for the others; None when every box was reviewed or the original had no scores."""
+    if reviewed is None:
+        return None
+    reviewed = np.asarray(reviewed, dtype=bool)
+    if reviewed.shape != frames.shape:
+        raise ValueError(f"reviewed must give one flag per box ({len(frames)}), got {len(reviewed)}")
+    for i in np.flatnonzero(~reviewed):
+        own = original.box_at(int(frames[i]))
+        if own is None or np.abs(own - boxes[i]).max() > UNCHANGED_TOLERANCE:
+            raise ValueError(f"the box of frame {int(frames[i])} is marked not reviewed but is not the track's own box")
+    if reviewed.all() or original.scores is None:
+        return None
+    scores = np.full(len(frames), np.nan)
+    scores[~reviewed] = original.scores[np.searchsorted(original.frames, frames[~reviewed])]
+    return scores
 
 
 def read_corrections(conn: duckdb.DuckDBPyConnection, dataset: str, sequence: str) -> list[Track]:

@@ -8,6 +8,7 @@ go to ``unit=run-<run_id>``. Re-running a run id writes nothing: the unit is alr
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence as SequenceABC
 from pathlib import Path
 
@@ -60,7 +61,9 @@ def tracks_tables(
     counts = np.array([len(t) for t in tracks], dtype=np.int64)
     total = int(counts.sum())
     boxes = np.concatenate([t.boxes for t in tracks]) if n else np.zeros((0, 7))
-    scores = [s for t in tracks for s in (t.scores.tolist() if t.scores is not None else [None] * len(t))]
+    # A NaN score is a box without one (a reviewed box of a partly reviewed correction): stored as null.
+    per_box = [s for t in tracks for s in (t.scores.tolist() if t.scores is not None else [None] * len(t))]
+    scores = [None if s is None or math.isnan(s) else s for s in per_box]
     columns: dict[str, object] = {
         "track_id": np.repeat(np.array(ids, dtype=np.int64), counts),
         "frame": np.concatenate([np.asarray(t.frames, np.int64) for t in tracks])

@@ -65,7 +65,9 @@ async def get_track(_: ReadKey, state: StateDep, track_id: TrackIdPath) -> Respo
 async def post_correction(key: WriteKey, state: StateDep, track_id: TrackIdPath, body: CorrectionCreate) -> Response:
     """Store a person's corrected boxes for a track, as a human-reviewed track (fed to the next SEMIM round).
 
-    The answer is the new track (unit review-...); the corrected track's frames leave the review queue.
+    Boxes sent with ``reviewed: false`` must be the track's own, unchanged: they keep their score,
+    and the next SEMIM round trusts only the reviewed ones fully. The answer is the new track
+    (unit review-...); the corrected track's frames leave the review queue.
     """
     state.correction_limiter.take(key.key_id)
     index, position = await _locate(state, track_id)
@@ -75,23 +77,28 @@ async def post_correction(key: WriteKey, state: StateDep, track_id: TrackIdPath,
     ordered = sorted(body.boxes, key=lambda box: box.frame)
     frames = np.array([box.frame for box in ordered], dtype=np.int64)
     boxes = np.array([[b.x, b.y, b.z, b.w, b.l, b.h, b.yaw] for b in ordered], np.float64).reshape(-1, 7)
+    reviewed = np.array([box.reviewed for box in ordered], dtype=bool)
     num_frames = len(index.snapshot.frames)
     if len(frames) and frames[-1] >= num_frames:
         raise _invalid("boxes", f"frame {int(frames[-1])} is outside the sequence's frames 0..{num_frames - 1}")
     snap = index.snapshot
-    correction = await run_in_threadpool(
-        write_correction,
-        state.store,
-        snap.dataset,
-        snap.sequence,
-        stored.track,
-        stored.unit,
-        frames,
-        boxes,
-        reviewer=key.name,
-        category=body.category,
-        comment=body.comment,
-    )
+    try:
+        correction = await run_in_threadpool(
+            write_correction,
+            state.store,
+            snap.dataset,
+            snap.sequence,
+            stored.track,
+            stored.unit,
+            frames,
+            boxes,
+            reviewer=key.name,
+            category=body.category,
+            comment=body.comment,
+            reviewed=reviewed,
+        )
+    except ValueError as error:  # write_correction's own check: a box marked unreviewed that is not the track's
+        raise _invalid("boxes", str(error)) from None
     new_snapshot = await run_in_threadpool(state.snapshots.get, snap.dataset, snap.sequence)
     new_index = state.indexes.get(new_snapshot)
     new_position = new_index.position[(correction.unit, stored.track.track_id)]

@@ -63,6 +63,16 @@ class BoxIn(BaseModel):
         return value
 
 
+class CorrectedBoxIn(BoxIn):
+    """A box of a corrected track, and whether the person reviewed it."""
+
+    reviewed: bool = Field(
+        True,
+        description="The person moved, drew or accepted this box. false: a box of the track left as the "
+        "labeller made it; it keeps its confidence, and SEMIM trusts it only that far.",
+    )
+
+
 def distinct_frames(boxes: list[BoxIn], message: str) -> list[BoxIn]:
     """``boxes`` unchanged, or ValueError(message) (a 422) when two of them share a frame."""
     frames = [box.frame for box in boxes]
@@ -102,11 +112,11 @@ class CorrectionCreate(BaseModel):
         },
     )
 
-    boxes: list[BoxIn] = Field(max_length=MAX_CORRECTED_BOXES)
+    boxes: list[CorrectedBoxIn] = Field(max_length=MAX_CORRECTED_BOXES)
     category: str | None = Field(None, description="New category; default: the track's.")
     comment: str | None = Field(None, max_length=2000)
 
     @field_validator("boxes")
     @classmethod
-    def _frames_distinct(cls, boxes: list[BoxIn]) -> list[BoxIn]:
+    def _frames_distinct(cls, boxes: list[CorrectedBoxIn]) -> list[CorrectedBoxIn]:
         return distinct_frames(boxes, "each frame may have at most one corrected box")

@@ -225,17 +225,20 @@ async function fitAt(event) {
   draw();
 }
 
-function correctedBoxes() {
+// The track's boxes with this session's edits. withReviewed: each box says whether a person reviewed it
+// (edited or accepted now, or unscored: reviewed before), so SEMIM trusts the untouched ones only as far as their score.
+function correctedBoxes(withReviewed) {
   const frames = new Map();
-  for (const b of (page.track ? page.track.boxes : [])) frames.set(b.frame, { x: b.x, y: b.y, z: b.z, w: b.w, l: b.l, h: b.h, yaw: b.yaw });
-  for (const [frame, box] of page.edits) { if (box) frames.set(frame, box); else frames.delete(frame); }
-  return [...frames].filter(([f]) => page.endAt === null || f <= page.endAt).sort((a, b) => a[0] - b[0]).map(([frame, b]) => ({ frame, ...b }));
+  for (const b of (page.track ? page.track.boxes : [])) frames.set(b.frame, { x: b.x, y: b.y, z: b.z, w: b.w, l: b.l, h: b.h, yaw: b.yaw, reviewed: b.score === null });
+  for (const [frame, box] of page.edits) { if (box) frames.set(frame, { ...box, reviewed: true }); else frames.delete(frame); }
+  return [...frames].filter(([f]) => page.endAt === null || f <= page.endAt).sort((a, b) => a[0] - b[0])
+    .map(([frame, { reviewed, ...b }]) => (withReviewed ? { frame, ...b, reviewed } : { frame, ...b }));
 }
 
 async function save() {
   if (!page.sequenceId) return;
-  const boxes = correctedBoxes();
   const isNew = page.newTrack || !page.track;
+  const boxes = correctedBoxes(!isNew);
   const path = isNew ? `/sequences/${page.sequenceId}/tracks` : `/tracks/${page.track.id}/corrections`;
   const body = isNew ? { category: $("category").value, boxes } : { boxes, comment: "reviewed in /app" };
   const response = await api(path, { method: "POST", body: JSON.stringify(body) });

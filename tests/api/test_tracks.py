@@ -83,6 +83,23 @@ def test_correction_is_stored_as_a_human_reviewed_track(writable_env: ApiEnv) ->
     )
 
 
+def test_boxes_left_unreviewed_keep_their_scores_and_the_reviewed_ones_have_none(writable_env: ApiEnv) -> None:
+    """The review page marks the boxes a person moved or accepted; SEMIM trusts only those fully."""
+    original = RUN_R1[0]  # frames 1..15
+    moved = correction([1])["boxes"]
+    kept = [{**box, "reviewed": False} for box in correction([2, 3], dx=0.0)["boxes"]]
+    response = writable_env.client.post(
+        "/tracks/synth:s1:run-r1:1/corrections", json={"boxes": moved + kept}, headers=writable_env.write
+    )
+    assert response.status_code == 201, response.text
+    body = response.json()
+    scores = [b["score"] for b in body["boxes"]]
+    assert scores[0] is None and scores[1:] == pytest.approx(original.scores[1:3].tolist(), abs=1e-6)
+    assert body["confidence"] == pytest.approx(original.scores[1:3].mean())
+    stored = read_tracks(connect(writable_env.store), "synth", "s1", source="human_reviewed")[0]
+    assert np.isnan(stored.scores[0]) and stored.scores[1:] == pytest.approx(original.scores[1:3])
+
+
 def test_correction_may_change_the_category_or_empty_the_track(writable_env: ApiEnv) -> None:
     url = "/tracks/synth:s1:run-r1:2/corrections"
     response = writable_env.client.post(url, json={"boxes": [], "category": "Van"}, headers=writable_env.write)
@@ -106,6 +123,8 @@ def test_correction_may_change_the_category_or_empty_the_track(writable_env: Api
         ),
         ({"boxes": correction([1, 1])["boxes"]}, "boxes"),
         ({"boxes": [], "category": "Spaceship"}, "category"),
+        ({"boxes": [{**correction([1])["boxes"][0], "reviewed": False}]}, "boxes"),  # moved, yet "not reviewed"
+        ({"boxes": [{**correction([20], dx=0.0)["boxes"][0], "reviewed": False}]}, "boxes"),  # a frame it lacks
         ({"frames": []}, "boxes"),
     ],
 )

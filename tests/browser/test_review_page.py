@@ -194,6 +194,9 @@ def test_moving_a_box_and_saving_stores_a_reviewed_track_and_empties_the_queue(p
     assert np.hypot(moved[0] - CAR_A[0], moved[1] - CAR_A[1]) < 0.5 / scale + 0.02  # within a pixel of the car
     assert moved[5] == pytest.approx(CAR_A[5] + 0.2, abs=1e-6)
     np.testing.assert_allclose(track.boxes[1, 3:], CAR_A[3:], atol=1e-6)  # the other frames as they were
+    # Only the edited box counts as reviewed (no score); the two left alone keep their labeller's scores.
+    assert track.scores is not None and np.isnan(track.scores[0])
+    np.testing.assert_allclose(track.scores[1:], STREET_SCORES[1:])
     page.wait_for_function("() => !document.querySelector('#queue tbody tr[data-sequence=\"sim:street\"]')")
     left = [r.get_attribute("data-sequence") for r in page.locator("#queue tbody tr").all()]
     assert left == ["sim:side"] * 3

@@ -112,7 +112,8 @@ def test_a_run_resumed_after_its_pretraining_step_reuses_that_step(semim_run: tu
 
 
 def test_a_review_round_trains_on_the_corrected_tracks_of_the_unlabelled_set(semim_run: tuple[Store, SemimRun]) -> None:
-    """Round 2 after a person corrected one pseudo-labelled car: that track is labelled data now."""
+    """Round 2 after a person reviewed one pseudo-labelled car's every box: that track is labelled data
+    now, and the object's own pseudo track of round 2 leaves the pseudo set."""
     store, result = semim_run
     root, conn = str(store.root), connect(store)
     pseudo = read_tracks(conn, UNLABELLED, "0001", source="pseudo", run_id=result.pseudo_run_id)[0]
@@ -126,7 +127,10 @@ def test_a_review_round_trains_on_the_corrected_tracks_of_the_unlabelled_set(sem
         for flag in (True, False)
     }
     assert rounds[True].metrics["mixed_corrected_tracks"] == 1 and rounds[False].metrics["mixed_corrected_tracks"] == 0
-    summaries = {flag: load_checkpoint(get_model(store, r.model_id).checkpoint).meta.provenance["labelled"]
-                 for flag, r in rounds.items()}  # fmt: skip
+    assert rounds[True].metrics["mixed_reviewed_boxes"] == len(truth)
+    provenance = {flag: load_checkpoint(get_model(store, r.model_id).checkpoint).meta.provenance
+                  for flag, r in rounds.items()}  # fmt: skip
+    summaries = {flag: p["labelled"] for flag, p in provenance.items()}
     assert summaries[True]["sequences"] == ["0000", "0001"] and summaries[False]["sequences"] == ["0000"]
     assert summaries[True]["pairs"] > summaries[False]["pairs"]
+    assert provenance[True]["pseudo"]["pairs"] < provenance[False]["pseudo"]["pairs"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from storage.connection import connect
@@ -70,6 +71,39 @@ def test_bad_corrections_write_nothing(store: Store, frames: list[int], boxes: n
         write_correction(store, "d", "s", original, "run-r1", np.array(frames), boxes, reviewer="bob")
     assert not list(store.sequence_dir("d", "s").glob("unit=review-*"))
     assert list(store.staging_dir.iterdir()) == []
+
+
+def test_boxes_a_person_left_alone_keep_their_scores_and_the_reviewed_one_is_stored_without(store: Store) -> None:
+    original = read_tracks(connect(store), "d", "s", run_id="r1")[0]  # frames 0, 1, 2, scored
+    boxes = original.boxes.copy()
+    boxes[1, 0] += 0.4  # the one box a person moved
+    boxes[2, 0] += 5e-7  # as the API sends it back: rounded to 1e-6
+    write_correction(store, "d", "s", original, "run-r1", original.frames, boxes, reviewer="alice",
+                     reviewed=np.array([False, True, False]))  # fmt: skip
+    [track] = read_corrections(connect(store), "d", "s")
+    assert np.isnan(track.scores[1])
+    np.testing.assert_array_equal(track.scores[[0, 2]], original.scores[[0, 2]])
+    [unit] = store.sequence_dir("d", "s").glob("unit=review-*")
+    assert pq.read_table(unit / "boxes.parquet").column("score").null_count == 1  # a null, not a NaN
+
+
+@pytest.mark.parametrize(
+    ("frames", "moved", "reviewed", "message"),
+    [
+        ([0, 1], 0.0, [True], "one flag per box"),
+        ([0, 1], 0.01, [True, False], "frame 1 is marked not reviewed"),
+        ([0, 3], 0.0, [True, False], "frame 3 is marked not reviewed"),  # the track has no box in frame 3
+    ],
+)
+def test_a_box_marked_unreviewed_must_be_the_tracks_own(
+    store: Store, frames: list[int], moved: float, reviewed: list[bool], message: str
+) -> None:
+    original = read_tracks(connect(store), "d", "s", run_id="r1")[0]
+    boxes = np.stack([original.boxes[0], original.boxes[1] + moved])
+    with pytest.raises(ValueError, match=message):
+        write_correction(store, "d", "s", original, "run-r1", np.array(frames), boxes, reviewer="bob",
+                         reviewed=np.array(reviewed))  # fmt: skip
+    assert not list(store.sequence_dir("d", "s").glob("unit=review-*"))
 
 
 def test_correction_of_a_sequence_not_ingested(store: Store) -> None:
