@@ -20,7 +20,14 @@ higher Success (a tie: the starting model is the right choice).
 
 The full size adapts 12 times on 154-frame sequences: hours on a 2-core CPU. Runs are named by
 sensor, seed and sequence and a completed one is read back from the store under --out, so a
-re-run only adds what is missing (use a fresh --out for other settings).
+re-run only adds what is missing (use a fresh --out for other settings). Before any run the shipped
+model is registered and each seed's source set simulated, so that two processes split by
+``--sensors`` (each with ``--threads 1``, ``AUTOLABEL_MAX_WORKERS=1`` and its own ``PREFECT_HOME``)
+share them without racing; a last run over every sensor then only reads back and reports::
+
+    .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --prepare-only
+    .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --sensors 32-beam --threads 1 &
+    .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --sensors 128-beam --threads 1 &
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ from autolabel.sim.config import SensorConfig, SimConfig
 from autolabel.sim.simulate import simulate_dataset
 from storage.connection import connect
 from storage.layout import open_store
+from storage.runs import read_run
 from storage.tracks import read_tracks
 
 TARGET_SENSORS: dict[str, SensorConfig] = {
@@ -106,10 +114,13 @@ def run_one(args: argparse.Namespace, sensor_name: str, seed: int, sequence: str
     result = auto_label_kitti(
         data=str(root), sequence=sequence, init=str(root / f"first_{sequence}.txt"), out=str(root / "pred"),
         adapt=True, to_end=True, preset=args.preset, sim_sequences=args.sim_sequences, sim_frames=args.sim_frames,
-        config=None if args.mixed_epochs is None else {"mixed_epochs": args.mixed_epochs},
+        config=adapt_config(args),
         seed=seed, run_id=run_id, store_root=str(store_root),
     )  # fmt: skip
     minutes = (time.perf_counter() - started) / 60
+    record = read_run(open_store(store_root), run_id)
+    if record is not None and record.started_at and record.finished_at:  # read back: the run's own wall time
+        minutes = (record.finished_at - record.started_at).total_seconds() / 60
     conn = connect(open_store(store_root))
     truth = hidden_truth(root, sequence)
     runs = {"pre-trained": f"{run_id}.start-label", "adapted": f"{run_id}.semim.label", "selected": result.label_run_id,
@@ -121,6 +132,30 @@ def run_one(args: argparse.Namespace, sensor_name: str, seed: int, sequence: str
     return {"sensor": sensor_name, "seed": seed, "sequence": sequence, "minutes": minutes,
             "selection": result.selection, "chose_adapted": chose_adapted, "adapted_truly_better": truly_better,
             "agrees": chose_adapted == truly_better, "reports": reports}  # fmt: skip
+
+
+def adapt_config(args: argparse.Namespace) -> dict | None:
+    """The SEMIM overrides of the bench's flags (None: the product's --adapt as it is)."""
+    config: dict = {}
+    if args.mixed_epochs is not None:
+        config["mixed_epochs"] = args.mixed_epochs
+    if args.threads is not None:
+        config["train"] = {"threads": args.threads}
+    return config or None
+
+
+def prepare(args: argparse.Namespace) -> None:
+    """Register the shipped model and simulate each seed's source set once (what every run would do first)."""
+    from flows.auto_label_kitti import simulated_dataset
+    from flows.pretrained import shipped_model
+    from flows.settings import load_settings
+
+    store_root = args.out / "store"
+    store = open_store(store_root)
+    shipped_model(store)
+    for seed in range(args.seeds):
+        simulated_dataset.fn(store, load_settings(str(store_root)).scratch_dir, args.sim_sequences, args.sim_frames,
+                             seed)  # fmt: skip
 
 
 def summary_of(report: OPEReport) -> dict:
@@ -172,8 +207,14 @@ def main() -> None:
                         help="epochs of --adapt's mixed stage (default: the product's)")  # fmt: skip
     parser.add_argument("--categories", nargs="+", default=["Car", "Van", "Pedestrian", "Cyclist"])
     parser.add_argument("--drift-bucket", type=int, default=10, help="frames per row of the IoU-along-track table")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads of the mixed stage's training")
+    parser.add_argument("--prepare-only", action="store_true",
+                        help="register the shipped model and simulate the source sets, then stop")  # fmt: skip
     args = parser.parse_args()
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    prepare(args)
+    if args.prepare_only:
+        return
     rows = []
     for sensor_name in args.sensors:
         for seed in range(args.seeds):

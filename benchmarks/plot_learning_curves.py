@@ -4,7 +4,8 @@
         benchmarks/out/lc90/mvanilla --out benchmarks/results/learning_curves
 
 Writes OUT.md (per run and budget: samples, training minutes, median one-step centre and yaw error,
-Success / Precision, training loss) and OUT.png (centre error and Success against samples seen, log
+Success / Precision, training loss; runs that differ only in seed side by side, with their
+spread) and OUT.png (centre error and Success against samples seen, log
 scale, with ICP's Success and zero motion's centre error for reference). A run's plateau is where a
 doubling of samples last improved its centre error by less than 5 %: the table marks it.
 """
@@ -61,6 +62,33 @@ def table(runs: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def seed_spread(runs: dict[str, dict]) -> str:
+    """Runs of one preset, model and schedule that differ only in seed: their figures side by side at
+    each budget they share, and the largest difference between seeds (what one seed's figure can be off by)."""
+    groups: dict[tuple, list[str]] = {}
+    for name, run in runs.items():
+        key = tuple(run["settings"].get(k) for k in ("preset", "model", "max_samples", "lr", "amp"))
+        groups.setdefault(key, []).append(name)
+    lines = []
+    for (preset, model, max_samples, *_), names in groups.items():
+        if len(names) < 2:
+            continue
+        seeds = [runs[n]["seeds"]["model"] for n in names]
+        budgets = sorted(set.intersection(*({row["samples"] for row in runs[n]["curve"]} for n in names)))
+        title = f"### Seeds {', '.join(map(str, seeds))} of {preset} / {model} ({int(max_samples):,}-sample schedule)"
+        header = "| samples | centre m by seed | spread | Success by seed | spread |"
+        lines += [title, "", header, "|---|---|---|---|---|"]
+        for samples in budgets:
+            rows = [next(r for r in runs[n]["curve"] if r["samples"] == samples) for n in names]
+            centre = [r["one_step"]["all"]["centre_m"] for r in rows]
+            success = [r["tracking"]["success"] for r in rows]
+            by_seed = " / ".join(f"{c:.3f}" for c in centre), " / ".join(f"{v:.1f}" for v in success)
+            lines.append(f"| {samples:,} | {by_seed[0]} | {max(centre) - min(centre):.3f} "
+                         f"| {by_seed[1]} | {max(success) - min(success):.1f} |")  # fmt: skip
+        lines.append("")
+    return "\n".join(lines)
+
+
 def plot(runs: dict[str, dict], path: Path) -> None:
     figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
     for name, run in runs.items():
@@ -90,7 +118,7 @@ def main() -> None:
     args = parser.parse_args()
     runs = {folder.name: load(folder) for folder in args.runs}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    text = table(runs)
+    text = table(runs) + "\n" + seed_spread(runs)
     args.out.with_suffix(".md").write_text(text)
     plot(runs, args.out.with_suffix(".png"))
     print(text)
