@@ -23,11 +23,13 @@ sensor, seed and sequence and a completed one is read back from the store under 
 re-run only adds what is missing (use a fresh --out for other settings). Before any run the shipped
 model is registered and each seed's source set simulated, so that two processes split by
 ``--sensors`` (each with ``--threads 1``, ``AUTOLABEL_MAX_WORKERS=1`` and its own ``PREFECT_HOME``)
-share them without racing; a last run over every sensor then only reads back and reports::
+share them without racing; a last run over every sensor then only reads back and reports
+(``--report-only`` adapts nothing: it reports the completed runs and names the missing ones)::
 
     .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --prepare-only
     .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --sensors 32-beam --threads 1 &
     .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --sensors 128-beam --threads 1 &
+    .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --report-only
 """
 
 from __future__ import annotations
@@ -104,11 +106,20 @@ def score(truth: LabelledSequence, predicted: list[Track], categories: list[str]
     ])  # fmt: skip
 
 
+def run_name(sensor_name: str, seed: int, sequence: str) -> str:
+    return f"shift-{sensor_name}-s{seed}-{sequence}"
+
+
+def completed(args: argparse.Namespace, sensor_name: str, seed: int, sequence: str) -> bool:
+    record = read_run(open_store(args.out / "store"), run_name(sensor_name, seed, sequence))
+    return record is not None and record.status == "completed"
+
+
 def run_one(args: argparse.Namespace, sensor_name: str, seed: int, sequence: str, root: Path) -> dict:
     """Adapt to one target sequence with the product; -> the three labellings' reports and the choice."""
     from flows.auto_label_kitti import auto_label_kitti  # Prefect loads in seconds
 
-    run_id = f"shift-{sensor_name}-s{seed}-{sequence}"
+    run_id = run_name(sensor_name, seed, sequence)
     store_root = args.out / "store"
     started = time.perf_counter()
     result = auto_label_kitti(
@@ -208,18 +219,28 @@ def main() -> None:
     parser.add_argument("--categories", nargs="+", default=["Car", "Van", "Pedestrian", "Cyclist"])
     parser.add_argument("--drift-bucket", type=int, default=10, help="frames per row of the IoU-along-track table")
     parser.add_argument("--threads", type=int, default=None, help="torch threads of the mixed stage's training")
+    parser.add_argument("--report-only", action="store_true",
+                        help="adapt nothing: report the runs that completed and name the missing ones")  # fmt: skip
     parser.add_argument("--prepare-only", action="store_true",
                         help="register the shipped model and simulate the source sets, then stop")  # fmt: skip
     args = parser.parse_args()
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-    prepare(args)
+    if not args.report_only:
+        prepare(args)
     if args.prepare_only:
         return
     rows = []
+    missing = []
     for sensor_name in args.sensors:
         for seed in range(args.seeds):
             root = args.out / "targets" / f"{sensor_name}-s{seed}-{args.sequences}x{args.frames}"
-            for sequence in write_target(root, TARGET_SENSORS[sensor_name], args.sequences, args.frames, 1000 + seed):
+            names = [f"{i:04d}" for i in range(args.sequences)]
+            if not args.report_only:
+                names = write_target(root, TARGET_SENSORS[sensor_name], args.sequences, args.frames, 1000 + seed)
+            for sequence in names:
+                if args.report_only and not completed(args, sensor_name, seed, sequence):
+                    missing.append(run_name(sensor_name, seed, sequence))
+                    continue
                 row = run_one(args, sensor_name, seed, sequence, root)
                 print(f"{sensor_name} seed {seed} {sequence}: {row['selection']} ({row['minutes']:.1f} min)")
                 print(format_comparison({name: row["reports"][name] for name in LABELS}), flush=True)
@@ -230,6 +251,8 @@ def main() -> None:
     worst = min(row["reports"]["selected"].mean.success - row["reports"]["pre-trained"].mean.success for row in rows)
     summary = (f"{table}\n\nselection agrees with the hidden truth in {agreed} of {len(rows)} runs; "
                f"selected - pre-trained Success, worst run: {worst:+.1f}\n\n{drift}")  # fmt: skip
+    if missing:
+        summary += f"\n\nnot run (left out of every figure above): {', '.join(missing)}"
     print(summary)
     args.out.mkdir(parents=True, exist_ok=True)
     record = {
@@ -238,6 +261,7 @@ def main() -> None:
                   "reports": {n: summary_of(r) for n, r in row["reports"].items()}} for row in rows],
         "pooled": {name: summary_of(pooled(rows, name)) for name in LABELS},
         "agreement": [agreed, len(rows)],
+        "missing": missing,
         "iou_by_offset": {name: iou_by_offset(pooled(rows, name), args.drift_bucket) for name in DRIFT},
         "worst_selected_minus_pretrained": worst,
     }  # fmt: skip
