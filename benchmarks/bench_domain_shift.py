@@ -97,11 +97,12 @@ def hidden_truth(root: Path, name: str) -> LabelledSequence:
     return LabelledSequence(read_kitti_sequence(root, name).sequence, tuple(tracks))
 
 
-def score(truth: LabelledSequence, predicted: list[Track], categories: list[str]) -> OPEReport:
-    """OPE of ``predicted`` (by track id) against every truth track of ``categories`` with 2+ boxes."""
+def score(truth: LabelledSequence, predicted: list[Track], categories: list[str], name: str) -> OPEReport:
+    """OPE of ``predicted`` (by track id) against every truth track of ``categories`` with 2+ boxes;
+    ``name`` keys the tracks (the run id), so that pooled runs keep theirs apart."""
     by_id = {t.track_id: t for t in predicted}
     return aggregate([
-        evaluate_predicted_track(t, by_id.get(t.track_id), truth.sequence.name)
+        evaluate_predicted_track(t, by_id.get(t.track_id), name)
         for t in truth.tracks if t.category in categories and len(t) > 1
     ])  # fmt: skip
 
@@ -136,7 +137,8 @@ def run_one(args: argparse.Namespace, sensor_name: str, seed: int, sequence: str
     truth = hidden_truth(root, sequence)
     runs = {"pre-trained": f"{run_id}.start-label", "adapted": f"{run_id}.semim.label", "selected": result.label_run_id,
             "pseudo": f"{run_id}.semim.pseudo"}  # fmt: skip
-    reports = {name: score(truth, read_tracks(conn, result.dataset, sequence, run_id=r), args.categories)
+    # Tracks are keyed by run, not by sequence name: every target's sequence is "0000", and the runs are pooled.
+    reports = {name: score(truth, read_tracks(conn, result.dataset, sequence, run_id=r), args.categories, run_id)
                for name, r in runs.items()}  # fmt: skip
     truly_better = reports["adapted"].mean.success > reports["pre-trained"].mean.success
     chose_adapted = result.label_run_id == runs["adapted"]
