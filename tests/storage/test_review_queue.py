@@ -40,3 +40,15 @@ def test_frames_by_lowest_score_without_reviewed_tracks(tmp_path: Path) -> None:
     write_correction(store, "d", "s", stored, "run-r1", np.zeros(0, int), np.zeros((0, 7)), reviewer="x")
     rows = review_queue(connect(store), 10, "d", "s")
     assert [(r.frame, r.min_score, r.num_boxes) for r in rows] == [(1, 0.2, 1), (2, 0.5, 1), (0, 0.9, 1)]
+
+
+def test_a_partly_reviewed_correction_leaves_the_queue_with_its_scored_boxes(tmp_path: Path) -> None:
+    """The boxes a person left alone keep their scores in the correction, but the corrected track is off the queue."""
+    store = open_store(tmp_path)
+    source = synthetic_source("s", [random_frame(i, 5) for i in range(4)])
+    ingest_sources(store, "d", "synthetic", Path("/s"), [source], progress=False)
+    write_tracks(store, "d", "s", [scored(1, [0, 1, 2], [0.9, 0.2, 0.5]), scored(2, [3], [0.7])], "r1", source="auto")
+    stored = read_tracks(connect(store), "d", "s", run_id="r1")[0]
+    write_correction(store, "d", "s", stored, "run-r1", stored.frames, stored.boxes, reviewer="x",
+                     reviewed=np.array([False, True, False]))  # fmt: skip
+    assert [(r.frame, r.min_score, r.lowest_track_id) for r in review_queue(connect(store), 10)] == [(3, 0.7, 2)]
