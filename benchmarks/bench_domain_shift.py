@@ -30,6 +30,13 @@ share them without racing; a last run over every sensor then only reads back and
     .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --sensors 32-beam --threads 1 &
     .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --sensors 128-beam --threads 1 &
     .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --report-only
+
+A change to --adapt is measured beside the product's as a named variant: ``--variant NAME`` with
+one or more ``--set KEY=VALUE`` (SEMIM config keys, dotted for nested ones) runs and reports its
+own runs (``shift-<sensor>-s<seed>-<sequence>-<NAME>``, ``domain_shift-<NAME>.json``) from the
+same targets and store; the pre-trained labels must come out the same as the product's::
+
+    .venv/bin/python benchmarks/bench_domain_shift.py --sequences 1 --variant window30 --set pseudo_max_frames=30
 """
 
 from __future__ import annotations
@@ -107,12 +114,13 @@ def score(truth: LabelledSequence, predicted: list[Track], categories: list[str]
     ])  # fmt: skip
 
 
-def run_name(sensor_name: str, seed: int, sequence: str) -> str:
-    return f"shift-{sensor_name}-s{seed}-{sequence}"
+def run_name(sensor_name: str, seed: int, sequence: str, variant: str | None = None) -> str:
+    """The run of one target sequence; a variant of --adapt (``--variant``) gets runs of its own."""
+    return f"shift-{sensor_name}-s{seed}-{sequence}" + (f"-{variant}" if variant else "")
 
 
 def completed(args: argparse.Namespace, sensor_name: str, seed: int, sequence: str) -> bool:
-    record = read_run(open_store(args.out / "store"), run_name(sensor_name, seed, sequence))
+    record = read_run(open_store(args.out / "store"), run_name(sensor_name, seed, sequence, args.variant))
     return record is not None and record.status == "completed"
 
 
@@ -120,7 +128,7 @@ def run_one(args: argparse.Namespace, sensor_name: str, seed: int, sequence: str
     """Adapt to one target sequence with the product; -> the three labellings' reports and the choice."""
     from flows.auto_label_kitti import auto_label_kitti  # Prefect loads in seconds
 
-    run_id = run_name(sensor_name, seed, sequence)
+    run_id = run_name(sensor_name, seed, sequence, args.variant)
     store_root = args.out / "store"
     started = time.perf_counter()
     result = auto_label_kitti(
@@ -150,11 +158,28 @@ def run_one(args: argparse.Namespace, sensor_name: str, seed: int, sequence: str
 def adapt_config(args: argparse.Namespace) -> dict | None:
     """The SEMIM overrides of the bench's flags (None: the product's --adapt as it is)."""
     config: dict = {}
+    for key, value in args.overrides:
+        *parents, leaf = key.split(".")
+        node = config
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = value
     if args.mixed_epochs is not None:
         config["mixed_epochs"] = args.mixed_epochs
     if args.threads is not None:
-        config["train"] = {"threads": args.threads}
+        config.setdefault("train", {})["threads"] = args.threads
     return config or None
+
+
+def override(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``--set``: VALUE as JSON (numbers, null, true) or else a string."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
 
 
 def prepare(args: argparse.Namespace) -> None:
@@ -221,11 +246,28 @@ def main() -> None:
     parser.add_argument("--categories", nargs="+", default=["Car", "Van", "Pedestrian", "Cyclist"])
     parser.add_argument("--drift-bucket", type=int, default=10, help="frames per row of the IoU-along-track table")
     parser.add_argument("--threads", type=int, default=None, help="torch threads of the mixed stage's training")
+    parser.add_argument(
+        "--variant",
+        default=None,
+        help="a name for a changed --adapt (--set): its runs are named after it, beside the product's",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        type=override,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an override of --adapt's SEMIM config (repeatable), e.g. pseudo_weighting=uniform, "
+        "pseudo_max_frames=30 or train.lr=1e-4; VALUE is JSON or a string",
+    )
     parser.add_argument("--report-only", action="store_true",
                         help="adapt nothing: report the runs that completed and name the missing ones")  # fmt: skip
     parser.add_argument("--prepare-only", action="store_true",
                         help="register the shipped model and simulate the source sets, then stop")  # fmt: skip
     args = parser.parse_args()
+    if args.overrides and not args.variant:
+        parser.error("--set changes --adapt: name the variant (--variant NAME), so that its runs are its own")
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     if not args.report_only:
         prepare(args)
@@ -241,7 +283,7 @@ def main() -> None:
                 names = write_target(root, TARGET_SENSORS[sensor_name], args.sequences, args.frames, 1000 + seed)
             for sequence in names:
                 if args.report_only and not completed(args, sensor_name, seed, sequence):
-                    missing.append(run_name(sensor_name, seed, sequence))
+                    missing.append(run_name(sensor_name, seed, sequence, args.variant))
                     continue
                 row = run_one(args, sensor_name, seed, sequence, root)
                 print(f"{sensor_name} seed {seed} {sequence}: {row['selection']} ({row['minutes']:.1f} min)")
@@ -267,8 +309,9 @@ def main() -> None:
         "iou_by_offset": {name: iou_by_offset(pooled(rows, name), args.drift_bucket) for name in DRIFT},
         "worst_selected_minus_pretrained": worst,
     }  # fmt: skip
-    (args.out / "domain_shift.json").write_text(json.dumps(record, indent=2, default=str))
-    (args.out / "domain_shift.md").write_text(summary + "\n")
+    stem = "domain_shift" + (f"-{args.variant}" if args.variant else "")
+    (args.out / f"{stem}.json").write_text(json.dumps(record, indent=2, default=str))
+    (args.out / f"{stem}.md").write_text(summary + "\n")
 
 
 if __name__ == "__main__":

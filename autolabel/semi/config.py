@@ -80,6 +80,9 @@ class SemimConfig:
     pseudo_min_confidence: the mixed stage trains on each pseudo track only up to its first
         frame scored below this (``confident_prefixes``); None: on every pseudo box, as the
         paper does. The pseudo labels themselves are kept whole.
+    pseudo_max_frames: the mixed stage trains on each pseudo track only over the frames less
+        than this many after its first box (``leading_frames``), where pseudo labels have drifted
+        least; None: on every frame (the paper). Applies beside ``pseudo_min_confidence``.
     grad_clip_norm: the mixed stage clips the global gradient norm at this value (paper: 1,
         against exploding gradients of the cycle); None: no clipping. The pre-training stage
         keeps ``train.grad_clip_norm``.
@@ -108,6 +111,7 @@ class SemimConfig:
     offline_labeller: OfflineLabellerConfig = field(default_factory=OfflineLabellerConfig)
     pseudo_weighting: PseudoWeighting = "confidence"
     pseudo_min_confidence: float | None = None
+    pseudo_max_frames: int | None = None
     grad_clip_norm: float | None = 1.0
     cycle_reach_m: float = 2.0
     mixed_init: MixedInit = "scratch"
@@ -146,6 +150,9 @@ class SemimConfig:
             raise ConfigError(
                 f"SemimConfig.pseudo_min_confidence must be in [0, 1] or None, got {self.pseudo_min_confidence}"
             )
+        window = self.pseudo_max_frames
+        if window is not None and (not isinstance(window, int) or window < 2):
+            raise ConfigError(f"SemimConfig.pseudo_max_frames must be an integer >= 2 or None, got {window!r}")
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
             raise ConfigError(f"SemimConfig.grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
 

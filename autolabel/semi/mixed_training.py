@@ -27,7 +27,7 @@ from autolabel.model.config import ModelConfig
 from autolabel.semi.balanced_batches import BalancedBatchSampler
 from autolabel.semi.config import SemimConfig
 from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset, pseudo_pair_specs
-from autolabel.semi.pseudo_label import confident_prefixes
+from autolabel.semi.pseudo_label import confident_prefixes, leading_frames
 from autolabel.semi.semim_objective import COUNT_NAMES, SemimObjective
 from autolabel.train.checkpoint import TrainingData, load_checkpoint
 from autolabel.train.config import TrainConfig
@@ -121,11 +121,14 @@ def mixed_train(
     with training_session(config) as context:
         if semim_config.pseudo_min_confidence is not None:
             pseudo_labelled = confident_prefixes(pseudo_labelled, semim_config.pseudo_min_confidence)
+        if semim_config.pseudo_max_frames is not None:
+            pseudo_labelled = leading_frames(pseudo_labelled, semim_config.pseudo_max_frames)
         labelled_specs = build_pair_specs(labelled, config.pairs)
         by_confidence = semim_config.pseudo_weighting == "confidence"
         pseudo_specs = pseudo_pair_specs(pseudo_labelled, config.pairs, semim_config.unlabelled_weight, by_confidence)
-        floor = semim_config.pseudo_min_confidence
+        floor, window = semim_config.pseudo_min_confidence, semim_config.pseudo_max_frames
         cut = "" if floor is None else f" (pseudo tracks cut before their first score below {floor})"
+        cut += "" if window is None else f" (pseudo tracks cut to their first {window} frames)"
         for name, specs, hint in (("labelled", labelled_specs, ""), ("pseudo-labelled", pseudo_specs, cut)):
             if not specs:
                 raise InputError(None, f"no {name} training pair of {' / '.join(categories)} for SEMIM{hint}")

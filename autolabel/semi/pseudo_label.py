@@ -18,6 +18,7 @@ Boxes: (7,) float64 ``(x, y, z, w, l, h, yaw)`` in the LiDAR frame of their fram
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, replace
 
@@ -25,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from autolabel.data.types import LabelledSequence, Sequence
+from autolabel.data.types import LabelledSequence, Sequence, Track
 from autolabel.errors import InputError
 from autolabel.network_tracker import NetworkTracker
 from autolabel.refine.offline_labeller import OfflineLabellerConfig, label_offline
@@ -163,17 +164,37 @@ def confident_prefixes(sequences: SequenceABC[LabelledSequence], min_confidence:
     worth training on. The first box (the given one) is always kept; a track without scores
     is kept whole. Tracks left with a single box give no training pair.
     """
+
+    def end(t: Track) -> int:
+        if t.scores is None:
+            return len(t)
+        low = np.flatnonzero(t.scores[1:] < min_confidence)
+        return len(t) if len(low) == 0 else int(low[0]) + 1
+
+    return _cut_tracks(sequences, end)
+
+
+def leading_frames(sequences: SequenceABC[LabelledSequence], max_frames: int) -> list[LabelledSequence]:
+    """Each pseudo track cut to the boxes less than ``max_frames`` frames after its first.
+
+    A pseudo track drifts away from its object with the distance from the given first box (on the
+    long-track domain-shift benchmark its mean IoU falls from 0.50 over the first 10 frames to 0.14
+    after 150), and its scores rank that drift only weakly; the frame distance itself does not
+    depend on the labeller's scores.
+    """
+    return _cut_tracks(sequences, lambda t: int(np.count_nonzero(t.frames - t.frames[0] < max_frames)))
+
+
+def _cut_tracks(sequences: SequenceABC[LabelledSequence], end: Callable[[Track], int]) -> list[LabelledSequence]:
+    """Every track of ``sequences`` cut to its first ``end(track)`` boxes (frames ascending)."""
     kept: list[LabelledSequence] = []
     for labelled in sequences:
         tracks = []
         for t in labelled.tracks:
-            if t.scores is None or len(t) == 0:
-                tracks.append(t)
-                continue
-            low = np.flatnonzero(t.scores[1:] < min_confidence)
-            end = len(t) if len(low) == 0 else int(low[0]) + 1
-            extras = {name: values[:end] for name, values in t.extras.items()}
-            tracks.append(replace(t, frames=t.frames[:end], boxes=t.boxes[:end], scores=t.scores[:end], extras=extras))
+            stop = end(t) if len(t) else 0
+            extras = {name: values[:stop] for name, values in t.extras.items()}
+            scores = None if t.scores is None else t.scores[:stop]
+            tracks.append(replace(t, frames=t.frames[:stop], boxes=t.boxes[:stop], scores=scores, extras=extras))
         kept.append(LabelledSequence(labelled.sequence, tuple(tracks)))
     return kept
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from autolabel.config import config_from_dict
-from autolabel.errors import InputError
+from autolabel.errors import ConfigError, InputError
 from autolabel.model.build import build_criterion, build_model
 from autolabel.search_region import SearchRegionConfig
 from autolabel.semi.config import SemimConfig, semim_preset
@@ -130,6 +130,7 @@ def test_mixed_train_runs_logs_and_writes_a_self_describing_checkpoint(scenes, t
     config = _config()
     parent = tmp_path / "parent.pt"
     parent.write_bytes(b"the pre-trained model")
+
     def run(out: Path, workers: int):
         train = replace(config.mixed_config(), epochs=2, num_workers=workers)
         return mixed_train([labelled], [pseudo], config.model, train, config, out, parent=parent, progress=False)
@@ -186,6 +187,18 @@ def test_mixed_train_keeps_only_the_confident_prefix_of_each_pseudo_track(scenes
     with pytest.raises(InputError, match=r"no pseudo-labelled training pair .* first score below 0\.6"):
         strict = _config(pseudo_min_confidence=0.6)
         mixed_train([labelled], [scored], strict.model, strict.mixed_config(), strict, tmp_path / "s.pt")
+
+
+def test_mixed_train_keeps_only_the_leading_frames_of_each_pseudo_track(scenes, tmp_path: Path) -> None:
+    labelled, pseudo = scenes
+    config = _config(pseudo_max_frames=3)  # frames 0-2 of each track: pairs 0-1, 1-2 and 0-2
+    result = mixed_train([labelled], [pseudo], config.model, config.mixed_config(), config, tmp_path / "w.pt",
+                         progress=False)  # fmt: skip
+    pseudo_ids = [i for i in load_checkpoint(result.checkpoint).meta.data.pair_ids if i.startswith("pseudo:")]
+    assert sorted(i.rsplit("/", 1)[1] for i in pseudo_ids) == sorted(["0-1", "1-2", "0-2"] * len(pseudo.tracks))
+    assert result.provenance["semim_config"]["pseudo_max_frames"] == 3
+    with pytest.raises(ConfigError, match="pseudo_max_frames"):
+        _config(pseudo_max_frames=1)
 
 
 def test_mixed_init_parent_fine_tunes_the_parent_and_refuses_another_network(scenes, tmp_path: Path) -> None:

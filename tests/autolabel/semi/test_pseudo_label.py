@@ -19,6 +19,7 @@ from autolabel.semi.pseudo_label import (
     first_boxes_of,
     keep_categories,
     label_statistics,
+    leading_frames,
     pseudo_label,
 )
 from tests.autolabel.train.scenes import synthetic_sequence
@@ -120,3 +121,20 @@ def test_confident_prefixes_cut_each_track_before_its_first_low_score() -> None:
     np.testing.assert_array_equal(kept[0].extras["flag"], [0, 1])
     assert kept[1].scores.tolist() == [1.0]  # the given first box always stays
     assert [len(t) for t in confident_prefixes([replace(labelled, tracks=scored)], 0.0)[0].tracks] == [5, 5, 5]
+
+
+def test_leading_frames_keep_the_boxes_within_the_window_of_each_first_box() -> None:
+    labelled = synthetic_sequence(6, name="w")
+    first, second, third = labelled.tracks
+    tracks = (
+        replace(first, scores=np.linspace(1, 0.5, 6), extras={"flag": np.arange(6)}),
+        replace(second, frames=second.frames[2:], boxes=second.boxes[2:]),  # starts at frame 2
+        replace(third, frames=third.frames[[0, 3, 5]], boxes=third.boxes[[0, 3, 5]]),  # gaps
+    )
+    kept = leading_frames([replace(labelled, tracks=tracks)], 3)[0].tracks
+    assert [t.frames.tolist() for t in kept] == [[0, 1, 2], [2, 3, 4], [0]]
+    np.testing.assert_array_equal(kept[0].boxes, first.boxes[:3])
+    np.testing.assert_allclose(kept[0].scores, [1.0, 0.9, 0.8])
+    np.testing.assert_array_equal(kept[0].extras["flag"], [0, 1, 2])
+    assert kept[1].scores is None  # a track without scores is cut all the same
+    assert [len(t) for t in leading_frames([replace(labelled, tracks=tracks)], 100)[0].tracks] == [6, 4, 3]
