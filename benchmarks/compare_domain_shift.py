@@ -7,8 +7,8 @@ the same run, and what the selection kept; then the mean gain over those runs. T
 labels of a run do not depend on the variant (one model, one target): where two records differ
 there by more than 0.05 the runs are not comparable and the script says so::
 
-    .venv/bin/python benchmarks/compare_domain_shift.py benchmarks/results/domain_shift.json \\
-        benchmarks/out/domain_shift/domain_shift-window30.json --out benchmarks/results/domain_shift_variants.md
+    .venv/bin/python benchmarks/compare_domain_shift.py benchmarks/results/domain_shift_variants/domain_shift.json \\
+        benchmarks/results/domain_shift_variants/domain_shift-window30.json
 """
 
 from __future__ import annotations

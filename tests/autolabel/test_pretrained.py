@@ -17,9 +17,10 @@ from autolabel.train.checkpoint import LoadedCheckpoint, load_checkpoint
 
 # Success / Precision are percentages (0-100); the one-step error is in metres.
 SCORE_TOLERANCE, ERROR_TOLERANCE_M = 0.5, 0.01
-# Where the quick set's sweeps are not bit-identical to the recording machine's: open3d's ray
-# casting (Embree) picks its kernels by instruction set, so another CPU family simulates points
-# that differ in their last bits, and tracking amplifies that on small sets. Measured on an AMD
+# Where the quick set's sweeps are not bit-identical to the recording machine's: another CPU family
+# simulates points that differ in their last bits (the same in every run there and with numpy's AVX2
+# kernels off, so most likely open3d's ray casting, whose Embree kernels follow the instruction set),
+# and tracking amplifies that on small sets. Measured on an AMD
 # EPYC without AVX-512 against the AVX-512 recording: counts exact, at most 5.2 points apart
 # (Pedestrian Success 76.8 -> 82.0, 2 tracks), the median one-step error 2.2 mm apart.
 OTHER_CPU_SCORE_TOLERANCE, OTHER_CPU_ERROR_TOLERANCE_M = 10.0, 0.02
