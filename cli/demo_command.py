@@ -9,9 +9,10 @@
 3. run the ``semim`` flow (Prefect's temporary server, nothing to set up) with the ``cpu``
    preset in offline mode: pre-train on the labelled set, pseudo-label the unlabelled set,
    fine-tune the pre-trained model on both, then auto-label the unlabelled set with it;
-4. run the ``evaluate`` flow for the labellers without a network (zero motion, yaw ICP,
-   registration alone), the pre-trained and the SEMIM model on the unlabelled set (how good the
-   auto-labels are) and on the held-out test set, and print the table;
+4. run the ``evaluate`` flow: on the unlabelled set it scores the labels the job stored (the
+   pre-trained model's are SEMIM's pseudo labels, the SEMIM model's are the auto-labels: how good
+   they are), on the held-out test set each model labels anew; the labellers without a network
+   (zero motion, yaw ICP, registration alone) label both; then print the table;
 5. say where the labels, the models and the runs are, and how to look at them.
 """
 
@@ -103,22 +104,16 @@ def demo(
     run_id = f"demo-semim-{config.seed}"
     result = semim(LABELLED, UNLABELLED, "cpu", config.semim_overrides(), run_id=run_id,
                    store_root=str(store.root))  # fmt: skip
-    # Frame-to-frame baselines as bench_offline_labeller scores them: no 3-frame ensembling.
-    labellers: dict[str, dict[str, object]] = {
-        name: {"model_free": free, "ensemble": False} for name, free in MODEL_FREE_ROWS.items()
-    }
-    labellers["pre-trained (supervised)"] = {"model_id": result.pretrained_model}
-    labellers["SEMIM"] = {"model_id": result.model_id}
     rows: dict[str, dict[str, dict[str, float]]] = {}
-    for name, labeller in labellers.items():
-        tag = labeller.get("model_free") or labeller["model_id"]
-        for dataset in (UNLABELLED, TEST):
-            evaluation = evaluate(dataset, category=CATEGORY, run_id=f"{run_id}-eval-{dataset}-{tag}",
-                                  store_root=str(store.root), **labeller)  # fmt: skip
-            rows.setdefault(name, {})[dataset] = evaluation.metrics
+    for name, dataset, tag, labeller in scored_labellers(result.pretrained_model, result.pseudo_run_id,
+                                                         result.model_id, result.label_run_id):  # fmt: skip
+        evaluation = evaluate(dataset, category=CATEGORY, run_id=f"{run_id}-eval-{dataset}-{tag}",
+                              store_root=str(store.root), **labeller)  # fmt: skip
+        rows.setdefault(name, {})[dataset] = evaluation.metrics
 
     typer.echo(f"\nOne Pass Evaluation of {CATEGORY}s (success / precision), models of SEMIM run {run_id!r}"
-               " (the models label with the offline labeller: network and registration):")
+               " (the models label with the offline labeller: network and registration; on "
+               f"{UNLABELLED} the pre-trained model's labels are SEMIM's pseudo labels):")
     typer.echo(format_rows(rows, [UNLABELLED, TEST]))
     typer.echo(
         f"\nauto-labels of {UNLABELLED}: run {result.label_run_id!r} in {store.root} "
@@ -129,6 +124,27 @@ def demo(
         f"--out {root / 'review.mcap'}\n"
         f"done in {time.perf_counter() - started:.0f} s"
     )
+
+
+def scored_labellers(
+    pretrained: str, pseudo_run: str, semim_model: str, label_run: str
+) -> list[tuple[str, str, str, dict[str, object]]]:
+    """(table row, dataset, tag of the run id, ``evaluate`` arguments) of every cell of the table.
+
+    Baselines label frame to frame, as bench_offline_labeller scores them (no 3-frame ensembling).
+    On the unlabelled set the models' labels are scored as the job stored them (the pre-trained
+    model's offline labels are SEMIM's pseudo labels, the SEMIM model's the auto-labels), rather
+    than labelled a second time; on the test set each model labels anew.
+    """
+    cells = [
+        (name, dataset, free, {"model_free": free, "ensemble": False})
+        for name, free in MODEL_FREE_ROWS.items()
+        for dataset in (UNLABELLED, TEST)
+    ]
+    models = (("pre-trained (supervised)", pretrained, pseudo_run), ("SEMIM", semim_model, label_run))
+    for name, model, stored in models:
+        cells += [(name, UNLABELLED, model, {"predictions_run_id": stored}), (name, TEST, model, {"model_id": model})]
+    return cells
 
 
 def format_rows(rows: dict[str, dict[str, dict[str, float]]], datasets: list[str]) -> str:

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from autolabel.metrics import aggregate, evaluate_sequence
 from autolabel.train.checkpoint import load_checkpoint
 from cli import build_app
 from cli.demo_command import MODEL_FREE_ROWS as ROWS
@@ -62,6 +63,13 @@ def test_demo_runs_semim_labels_the_unlabelled_set_and_reruns_idempotently(
     labels = read_tracks(connect(store), "demo-unlabelled", "0000", run_id="demo-semim-0.label")
     assert {t.track_id for t in gt if t.category == "Car"} <= {t.track_id for t in labels}
     assert labels and all(t.source == "auto" and t.model_id == "demo-semim-0.mixed" for t in labels)
+    # On the unlabelled set the models' cells score the stored labels: the auto-labels for SEMIM,
+    # the pseudo labels for the pre-trained model (no second labelling pass).
+    pseudo = read_tracks(connect(store), "demo-unlabelled", "0000", run_id="demo-semim-0.pseudo")
+    assert pseudo and all(t.source == "pseudo" and t.model_id == "demo-semim-0.pretrain" for t in pseudo)
+    for name, stored in (("SEMIM", labels), ("pre-trained (supervised)", pseudo)):
+        report = aggregate(evaluate_sequence("0000", gt, stored, ["Car"]))
+        assert scores[name][:2] == pytest.approx([report.mean.success, report.mean.precision], abs=0.051), name
 
     again = runner.invoke(app, ["demo", "--root", str(tmp_path), *TINY])
     assert again.exit_code == 0, again.output
