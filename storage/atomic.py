@@ -24,7 +24,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from autolabel.atomic_file import atomic_path, create_once, fsync_path, write_atomic
-from storage.lease import LEASE_SUFFIX, Lease, is_expired, lease_path
+from storage.lease import LEASE_SUFFIX, Lease, is_expired, is_stale_temporary, lease_path
 
 
 class UnitExists(FileExistsError):
@@ -71,7 +71,8 @@ _REPLACED_SUFFIX = "-replaced"
 
 
 def remove_stale_staging(staging_root: Path, now: float | None = None) -> list[Path]:
-    """Delete the staging folders whose lease expired (storage.lease), and expired lone leases.
+    """Delete the staging folders whose lease expired (storage.lease), expired lone leases and the
+    temporary files of lease writes that were killed.
 
     Returns the folders removed. A ``<name>-replaced`` folder (the old unit of a re-ingest with
     replace, being deleted) belongs to ``<name>``'s lease.
@@ -84,6 +85,8 @@ def remove_stale_staging(staging_root: Path, now: float | None = None) -> list[P
                 entry.unlink(missing_ok=True)
             continue
         if not entry.is_dir():
+            if is_stale_temporary(entry, now):
+                entry.unlink(missing_ok=True)
             continue
         owner = entry.with_name(entry.name.removesuffix(_REPLACED_SUFFIX))
         if is_expired(owner, now):

@@ -17,6 +17,7 @@ lease and its folder) is judged by the folder's mtime against the default timeou
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import socket
@@ -27,6 +28,8 @@ from pathlib import Path
 from types import TracebackType
 
 LEASE_SUFFIX = ".lease"
+TEMPORARY_MARK = ".tmp-"
+"""In ``.<name>.lease.tmp-<host key>-<pid>-<thread>``: a lease being written (write_lease)."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,32 @@ def host_id() -> str:
     return f"{socket.gethostname()}/{boot}/{namespace}"
 
 
+def host_key() -> str:
+    """A short file-name-safe stand-in for host_id() (its SHA-256, 12 hex digits)."""
+    return hashlib.sha256(host_id().encode()).hexdigest()[:12]
+
+
+def is_stale_temporary(path: Path, now: float | None = None, policy: LeasePolicy = DEFAULT_LEASE_POLICY) -> bool:
+    """Whether ``path`` is the temporary file of a lease write whose writer is gone.
+
+    A writer killed between writing it and os.replace leaves it behind. Its name carries the
+    writer's host key and PID: a dead PID of this host is stale at once; a file of another host,
+    or one named otherwise, is stale once older than the lease timeout (a write takes milliseconds).
+    """
+    name = path.name
+    if not name.startswith(".") or TEMPORARY_MARK not in name:
+        return False
+    now = time.time() if now is None else now
+    host, _, rest = name.rpartition(TEMPORARY_MARK)[2].partition("-")
+    pid = rest.partition("-")[0]
+    if host == host_key() and pid.isdigit() and not pid_alive(int(pid)):
+        return True
+    try:
+        return now - path.stat().st_mtime > policy.timeout_s
+    except FileNotFoundError:
+        return False
+
+
 def lease_path(folder: Path) -> Path:
     """The lease of staging folder ``folder`` (a sibling file)."""
     return folder.with_name(folder.name + LEASE_SUFFIX)
@@ -74,7 +103,7 @@ def write_lease(
         "timeout_s": policy.timeout_s,
     }
     path = lease_path(folder)
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
+    temporary = path.with_name(f".{path.name}{TEMPORARY_MARK}{host_key()}-{os.getpid()}-{threading.get_ident()}")
     temporary.write_text(json.dumps(body))
     os.replace(temporary, path)
 

@@ -199,12 +199,12 @@ def semim_preset(name: str, kind: Literal["m2track", "mvanilla"] = "m2track") ->
     raise ConfigError(f"unknown SEMIM preset {name!r}; valid presets: {list(SEMIM_PRESETS)}")
 
 
-def _merged(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+def merged_overrides(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
     """``base`` with ``overrides`` on top, nested mappings merged key by key (not replaced whole)."""
     merged = dict(base)
     for key, value in overrides.items():
         if isinstance(value, Mapping) and isinstance(merged.get(key), dict):
-            merged[key] = _merged(merged[key], value)
+            merged[key] = merged_overrides(merged[key], value)
         else:
             merged[key] = value
     return merged
@@ -215,4 +215,4 @@ def semim_config(preset: SemimPreset, overrides: Mapping[str, Any] | None = None
     config = semim_preset(preset)
     if not overrides:
         return config
-    return config_from_dict(SemimConfig, _merged(config_to_dict(config), overrides))
+    return config_from_dict(SemimConfig, merged_overrides(config_to_dict(config), overrides))

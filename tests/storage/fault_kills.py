@@ -201,7 +201,8 @@ def kill_api_corrections(root: Path, kills: int, seed: int, window_s: float) -> 
 
         answer = httpx.post(url + CORRECTED_TRACK, json=CORRECTION, headers={"Authorization": f"Bearer {key}"})
         assert answer.status_code == 201, answer.text
-        assert [p for p in store.staging_dir.iterdir()] == []  # the killed servers' leftovers went
+        left = sorted(p.name for p in store.staging_dir.iterdir())
+        assert left == [], left  # the killed servers' leftovers went
     finally:
         server.send_signal(signal.SIGKILL)
         server.wait(timeout=30)

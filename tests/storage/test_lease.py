@@ -6,6 +6,8 @@ import os
 import time
 from pathlib import Path
 
+import pytest
+
 from storage.atomic import remove_stale_staging, staged_folder
 from storage.lease import DEFAULT_LEASE_POLICY, Lease, LeasePolicy, host_id, lease_path, write_lease
 
@@ -72,3 +74,36 @@ def test_staged_folders_are_leased_and_leave_nothing(tmp_path: Path) -> None:
         assert lease_path(folder).is_file()
         assert remove_stale_staging(tmp_path) == []
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_lease_write_killed_before_its_rename_leaves_nothing_once_judged(tmp_path: Path) -> None:
+    from storage.lease import TEMPORARY_MARK, host_key
+
+    folder = tmp_path / "killed"
+    name = f".{lease_path(folder).name}{TEMPORARY_MARK}"
+    dead_here = tmp_path / f"{name}{host_key()}-{UNUSED_PID}-1"  # a kill -9 between write and os.replace
+    alive_here = tmp_path / f"{name}{host_key()}-{os.getpid()}-1"  # a write in progress
+    other_host = tmp_path / f"{name}0123456789ab-{UNUSED_PID}-1"  # its PID means nothing here
+    for path in (dead_here, alive_here, other_host):
+        path.write_text('{"host": "h", "pid": 1')
+    remove_stale_staging(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([alive_here.name, other_host.name])
+    # After the lease timeout nothing written by a lease write is left, whoever wrote it.
+    remove_stale_staging(tmp_path, now=time.time() + TIMEOUT + 1)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_lease_writes_name_their_temp_file_by_host_and_pid(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import storage.lease as lease
+
+    seen: list[str] = []
+    real_replace = os.replace
+
+    def replace(source: str | Path, target: str | Path) -> None:
+        seen.append(Path(source).name)
+        real_replace(source, target)
+
+    monkeypatch.setattr(lease.os, "replace", replace)
+    write_lease(tmp_path / "unit", DEFAULT_LEASE_POLICY)
+    assert seen == [f".unit.lease{lease.TEMPORARY_MARK}{lease.host_key()}-{os.getpid()}-{lease.threading.get_ident()}"]
+    assert [p.name for p in tmp_path.iterdir()] == ["unit.lease"]
