@@ -31,7 +31,7 @@ from pathlib import Path
 
 from autolabel.atomic_file import write_atomic
 from autolabel.semi.config import merged_overrides
-from cli.demo_command import CATEGORY, LABELLED, TEST, UNLABELLED, DemoConfig, ingest_step, simulate_step
+from cli.demo_command import CATEGORY, LABELLED, TEST, UNLABELLED, DemoConfig, simulate_sets
 from storage.layout import open_store
 
 PRODUCT = "product"
@@ -68,12 +68,8 @@ def main() -> None:
     began = time.perf_counter()
     rows: dict[str, list[float]] = {}
     if args.variant is None:
-        sets = [(LABELLED, demo.labelled_sequences), (UNLABELLED, demo.unlabelled_sequences)]
-        sets.append((TEST, demo.test_sequences))
-        for offset, (dataset, count) in enumerate(sets):
-            folder = args.root / "kitti" / dataset
-            simulate_step(folder, count, demo.frames, demo.seed * 10 + offset, dataset)
-            print(ingest_step(store, folder, dataset), flush=True)
+        for summary in simulate_sets(store, args.root, demo):
+            print(summary, flush=True)
         result = semim(LABELLED, UNLABELLED, "cpu", overrides, run_id=PRODUCT, store_root=root)
         pseudo = evaluate(UNLABELLED, predictions_run_id=result.pseudo_run_id, category=CATEGORY,
                           run_id="eval-unlabelled-pre-trained", store_root=root)  # fmt: skip

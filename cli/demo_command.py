@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -92,14 +93,8 @@ def demo(
                         seed)  # fmt: skip
     started = time.perf_counter()
     store = open_store(root / "store")
-    for dataset, count, offset in (
-        (LABELLED, config.labelled_sequences, 0),
-        (UNLABELLED, config.unlabelled_sequences, 1),
-        (TEST, config.test_sequences, 2),
-    ):
-        folder = root / "kitti" / dataset
-        simulate_step(folder, count, config.frames, config.seed * 10 + offset, dataset)
-        typer.echo(ingest_step(store, folder, dataset))
+    for summary in simulate_sets(store, root, config):
+        typer.echo(summary)
 
     run_id = f"demo-semim-{config.seed}"
     result = semim(LABELLED, UNLABELLED, "cpu", config.semim_overrides(), run_id=run_id,
@@ -156,6 +151,18 @@ def format_rows(rows: dict[str, dict[str, dict[str, float]]], datasets: list[str
         cells = "".join(f"{m['success']:>12.1f} / {m['precision']:<9.1f}" for m in (by_dataset[d] for d in datasets))
         lines.append(name.ljust(width) + cells)
     return "\n".join(lines)
+
+
+def simulate_sets(store: Store, root: Path, config: DemoConfig) -> Iterator[str]:
+    """Simulate the labelled, unlabelled and test sets under ROOT/kitti (seeds 10 * seed + 0, 1, 2)
+    and ingest each; yields each ingest's summary."""
+    for offset, (dataset, count) in enumerate(
+        ((LABELLED, config.labelled_sequences), (UNLABELLED, config.unlabelled_sequences),
+         (TEST, config.test_sequences))
+    ):  # fmt: skip
+        folder = root / "kitti" / dataset
+        simulate_step(folder, count, config.frames, config.seed * 10 + offset, dataset)
+        yield ingest_step(store, folder, dataset)
 
 
 def simulate_step(folder: Path, sequences: int, frames: int, seed: int, dataset: str) -> list[str]:
