@@ -143,7 +143,7 @@ def run_one(args: argparse.Namespace, sensor_name: str, seed: int, sequence: str
         minutes = (record.finished_at - record.started_at).total_seconds() / 60
     conn = connect(open_store(store_root))
     truth = hidden_truth(root, sequence)
-    runs = {"pre-trained": f"{run_id}.start-label", "adapted": f"{run_id}.semim.label", "selected": result.label_run_id,
+    runs = {"pre-trained": result.starting_run_id, "adapted": f"{run_id}.semim.label", "selected": result.label_run_id,
             "pseudo": f"{run_id}.semim.pseudo"}  # fmt: skip
     # Tracks are keyed by run, not by sequence name: every target's sequence is "0000", and the runs are pooled.
     reports = {name: score(truth, read_tracks(conn, result.dataset, sequence, run_id=r), args.categories, run_id)

@@ -15,10 +15,13 @@
    dataset) or a simulated dataset as the labelled set, starting from model ``model_id`` (by
    default the shipped model; ``pretrain``: pre-trained on the labelled set); its final model
    then labels the sequence as in 2. With ``select`` (the default) the starting model labels it
-   too, both labellings are scored from the sequence alone (flows.tasks_select: forward/backward
-   agreement, registration fit, box occupancy) and the adapted model's labels are kept only when
-   they score more than the margin higher: adaptation must not make the labels worse. The run
-   records both scores and the choice (``selected_adapted``); ``selection`` says which and why.
+   too (with ``to_end`` its labels are the pseudo labels already made: the offline labeller's, of
+   every object, to the end; they are not made twice), both labellings are scored from the
+   sequence alone (flows.tasks_select: forward/backward agreement, registration fit, box
+   occupancy) and the adapted model's labels are kept only when they score more than the margin
+   higher: adaptation must not make the labels worse. The run records both scores, the choice
+   (``selected_adapted``) and whether the pseudo labels were scored (``starting_labels_reused``);
+   ``selection`` says which model labelled the data and why.
    With ``keyframes`` there is no selection: the keyframe fills are model-free and keep no
    forward/backward agreement to score.
 4. The labels are written to OUT/SEQ.txt (label_02 lines with a score column, atomically).
@@ -61,6 +64,19 @@ the shipped cpu-wide model on 2 cores a step takes 0.87 s, so 6 full epochs alon
 minutes. Capped, the whole run took 13.8 minutes (6 epochs of 102-107 s)."""
 
 
+STARTING_LABELS_REUSED = "starting_labels_reused"
+"""The run-record metric saying (1.0) that the starting model's labels scored by the selection are
+SEMIM's pseudo labels: the offline labeller's, of every object, to the sequence's end, they are that
+model's labels, and labelling again would repeat them (5-8 minutes of a 154-frame sequence)."""
+
+
+def starting_candidate(model_id: str, run_id: str, reused: bool) -> Candidate:
+    """The starting model's labelling of an --adapt run ``run_id``: its SEMIM pseudo labels when
+    ``reused``, else the run's own "start-label" run."""
+    pseudo_run = semim_step_run_ids(child_run_id(run_id, "semim"))["pseudo"]
+    return Candidate(model_id, pseudo_run if reused else child_run_id(run_id, "start-label"))
+
+
 def fine_tuning(preset: SemimPreset, overrides: dict[str, Any]) -> dict[str, Any]:
     """``overrides`` with --adapt's fine-tuning stage beneath them: what they set wins, and a
     preset's own smaller step limit (the tests' "tiny") is kept."""
@@ -83,6 +99,8 @@ class KittiLabels:
     metrics: dict[str, float]
     selection: str | None = None
     """With ``adapt``: which model labelled the data and why (flows.tasks_select.selection_line)."""
+    starting_run_id: str | None = None
+    """With ``adapt``: the run holding the starting model's labels (its own, or SEMIM's pseudo labels)."""
 
 
 def kitti_dataset_name(root: Path, sequence: str) -> str:
@@ -181,7 +199,7 @@ def auto_label_kitti(
     # --adapt: the model it started from labels the sequence too (the offline labeller's tracks are scored).
     selecting = adapt and select and keyframes is None
     adapted = Candidate(semim_steps["mixed"], semim_steps["label"])
-    starting = Candidate(model_id or semim_steps["pretrain"], child_run_id(run.run_id, "start-label"))
+    starting = starting_candidate(model_id or semim_steps["pretrain"], run.run_id, reused=False)
     if not run.completed:
         with run.recording():
             ingest_kitti_sequence(run.store, root, sequence, dataset)
@@ -202,11 +220,17 @@ def auto_label_kitti(
                       pretrained_model=model_id, keyframes=keyframes, label_to_end=to_end,
                       run_id=semim_run, store_root=store_root)  # fmt: skip
                 if selecting:
-                    auto_label(dataset, model_id=starting.model_id, sequences=[sequence], keyframes=keyframes,
-                               to_end=to_end, init_run_id=init_run, run_id=starting.label_run_id,
-                               store_root=store_root)  # fmt: skip
+                    # The pseudo labels may already be the starting model's labels (its offline
+                    # labels of every object, to the end): then they are scored, not made again.
+                    reused = to_end and semim_config(preset, overrides).pseudo_labels_are_auto_labels(categories)
+                    starting = starting_candidate(starting.model_id, run.run_id, reused)
+                    if not reused:
+                        auto_label(dataset, model_id=starting.model_id, sequences=[sequence], keyframes=keyframes,
+                                   to_end=to_end, init_run_id=init_run, run_id=starting.label_run_id,
+                                   store_root=store_root)  # fmt: skip
                     choice = score_label_runs(run.store, dataset, sequence, starting, adapted, SelectionConfig())
-                    store_metrics(run.store, run.run_id, "selection", selection_metrics(choice))
+                    store_metrics(run.store, run.run_id, "selection",
+                                  {**selection_metrics(choice), STARTING_LABELS_REUSED: float(reused)})  # fmt: skip
                     label_run = chosen(choice, starting, adapted).label_run_id
             else:
                 auto_label(dataset, model_id=model_id, checkpoint=checkpoint, sequences=[sequence],
@@ -215,9 +239,12 @@ def auto_label_kitti(
             export_labels(run.store, dataset, sequence, label_run, root / "calib" / f"{sequence}.txt", Path(out))
     line = None
     if adapt:  # from the run record, so a completed run answers the same
-        selection = selection_from_metrics(run_metrics(run.store, run.run_id))
+        recorded = run_metrics(run.store, run.run_id)
+        selection = selection_from_metrics(recorded)
+        starting = starting_candidate(starting.model_id, run.run_id, recorded.get(STARTING_LABELS_REUSED) == 1.0)
         kept = chosen(selection, starting, adapted)
         label_run, final_model, line = kept.label_run_id, kept.model_id, selection_line(selection, starting, adapted)
         get_run_logger().info(line)
     metrics = run_metrics(run.store, label_run)
-    return KittiLabels(run.run_id, dataset, label_run, final_model, Path(out) / f"{sequence}.txt", metrics, line)
+    return KittiLabels(run.run_id, dataset, label_run, final_model, Path(out) / f"{sequence}.txt", metrics, line,
+                       starting.label_run_id if adapt else None)  # fmt: skip

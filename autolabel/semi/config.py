@@ -16,7 +16,7 @@ runs in seconds (tests). Build one from a mapping with
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -155,6 +155,19 @@ class SemimConfig:
             raise ConfigError(f"SemimConfig.pseudo_max_frames must be an integer >= 2 or None, got {window!r}")
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
             raise ConfigError(f"SemimConfig.grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
+
+    def pseudo_labels_are_auto_labels(self, categories: Collection[str]) -> bool:
+        """Whether the pseudo labels of objects of ``categories`` followed to the sequence's end
+        are what auto-labelling them with the pseudo-labelling model gives: the offline labeller
+        at autolabel.refine.sequence_labeller's defaults, and every one of ``categories`` among
+        the pseudo-labelled ones. Then labelling the sequence again with that model repeats the
+        pseudo labels (up to the last bits of batched float arithmetic)."""
+        labelled = CATEGORIES if tuple(self.categories) == ("all",) else self.categories
+        return (
+            self.pseudo_labeller == "offline"
+            and self.offline_labeller == OfflineLabellerConfig()
+            and set(categories) <= set(labelled)
+        )
 
     def pretrain_config(self) -> TrainConfig:
         """The TrainConfig of the pre-training stage: ``train`` for ``pretrain_epochs``."""

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from autolabel.data.kitti import read_calib, read_labels
 from autolabel.train.checkpoint import load_checkpoint
 from cli import build_app, semim_commands
+from flows.auto_label import auto_label
 from flows.auto_label_kitti import ADAPT_MIXED_EPOCHS
 from storage.connection import connect
 from storage.datasets import list_datasets
@@ -145,6 +146,39 @@ def test_adapt_a_model_to_a_kitti_sequence_on_generated_simulated_data(
     stored = {t.track_id: t for t in read_tracks(connect(store), result_dataset(out), "0001", run_id=kept[0])}
     for track_id, label in labels.items():  # the file holds the chosen run's boxes (KITTI text: 2 decimals)
         np.testing.assert_allclose(label.boxes[:, :3], stored[track_id].boxes[:, :3], atol=0.01)
+
+
+@pytest.mark.slow
+def test_adapt_to_the_end_scores_the_pseudo_labels_as_the_starting_models_labels(
+    cli, semim_model: str, store: Store, sim_root: Path, tmp_path: Path
+) -> None:
+    init = sim_root / "label_02" / "0001.txt"
+    code, out, err = cli(
+        "auto-label", "--data", sim_root, "--sequence", "0001", "--init", init, "--out", tmp_path / "pred",
+        "--adapt", "--to-end", "--model", semim_model, "--preset", "tiny", "--sim-sequences", "1",
+        "--sim-frames", "12", "--run-id", "cli-adapt-end",
+    )  # fmt: skip
+    assert code == 0, err
+    metrics = read_run(store, "cli-adapt-end").metrics
+    # Offline-labeller pseudo labels of every object to the end: the sequence is not labelled again.
+    assert metrics["starting_labels_reused"] == 1.0 and read_run(store, "cli-adapt-end.start-label") is None
+    dataset, pseudo_run = result_dataset(out), "cli-adapt-end.semim.pseudo"
+    conn = connect(store)
+    pseudo = {t.track_id: t for t in read_tracks(conn, dataset, "0001", run_id=pseudo_run)}
+    assert sorted(pseudo) == sorted(t.track_id for t in read_labels(init, read_calib(sim_root / "calib" / "0001.txt")))
+    # The selection scored the pseudo tracks: every box but each track's given first one.
+    assert metrics["starting_boxes"] == sum(len(t) - 1 for t in pseudo.values()) == metrics["adapted_boxes"]
+    # What the reuse rests on: the starting model labelling the sequence again gives the pseudo labels.
+    relabelled = auto_label(dataset, model_id=semim_model, sequences=["0001"], to_end=True,
+                            init_run_id="cli-adapt-end.init", run_id="relabel-end",
+                            store_root=str(store.root))  # fmt: skip
+    assert relabelled.metrics["boxes"] == sum(len(t) for t in pseudo.values())
+    for label in read_tracks(conn, dataset, "0001", run_id="relabel-end"):
+        np.testing.assert_array_equal(label.frames, pseudo[label.track_id].frames)
+        np.testing.assert_allclose(label.boxes, pseudo[label.track_id].boxes, atol=1e-4)
+        np.testing.assert_allclose(label.scores, pseudo[label.track_id].scores, atol=1e-4)
+    if metrics["selected_adapted"] == 0.0:  # the file and the line name the pseudo-labelling run
+        assert f"labels of run {pseudo_run} (model {semim_model})" in out
 
 
 def result_dataset(out: str) -> str:

@@ -93,3 +93,15 @@ def test_semim_config_merges_nested_overrides_over_the_preset_and_refuses_unknow
         semim_config("tiny", {"train": {"bogus": 1}})
     with pytest.raises(ConfigError, match="unknown SEMIM preset"):
         semim_config("huge")  # type: ignore[arg-type]
+
+
+def test_pseudo_labels_are_auto_labels_only_from_the_default_offline_labeller_over_every_category() -> None:
+    config = SemimConfig(categories=("Car", "Van"))
+    assert config.pseudo_labels_are_auto_labels(["Car"]) and config.pseudo_labels_are_auto_labels(["Car", "Van"])
+    assert config.pseudo_labels_are_auto_labels([])
+    assert not config.pseudo_labels_are_auto_labels(["Car", "Pedestrian"])  # the pedestrian was not pseudo-labelled
+    assert SemimConfig(categories=("all",)).pseudo_labels_are_auto_labels(["Car", "Cyclist", "Pedestrian", "Van"])
+    for labeller in ("forward", "registration"):  # another labeller than auto-labelling's
+        assert not replace(config, pseudo_labeller=labeller).pseudo_labels_are_auto_labels(["Car"])
+    unfused = replace(config.offline_labeller, backward=False)
+    assert not replace(config, offline_labeller=unfused).pseudo_labels_are_auto_labels(["Car"])
