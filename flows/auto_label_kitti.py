@@ -100,7 +100,8 @@ class KittiLabels:
     selection: str | None = None
     """With ``adapt``: which model labelled the data and why (flows.tasks_select.selection_line)."""
     starting_run_id: str | None = None
-    """With ``adapt``: the run holding the starting model's labels (its own, or SEMIM's pseudo labels)."""
+    """With ``adapt`` and a selection: the run holding the starting model's labels (its own, or SEMIM's
+    pseudo labels); None when the starting model labelled nothing (``select`` off, or ``keyframes``)."""
 
 
 def kitti_dataset_name(root: Path, sequence: str) -> str:
@@ -199,7 +200,7 @@ def auto_label_kitti(
     # --adapt: the model it started from labels the sequence too (the offline labeller's tracks are scored).
     selecting = adapt and select and keyframes is None
     adapted = Candidate(semim_steps["mixed"], semim_steps["label"])
-    starting = starting_candidate(model_id or semim_steps["pretrain"], run.run_id, reused=False)
+    starting_model = model_id or semim_steps["pretrain"]
     if not run.completed:
         with run.recording():
             ingest_kitti_sequence(run.store, root, sequence, dataset)
@@ -223,7 +224,7 @@ def auto_label_kitti(
                     # The pseudo labels may already be the starting model's labels (its offline
                     # labels of every object, to the end): then they are scored, not made again.
                     reused = to_end and semim_config(preset, overrides).pseudo_labels_are_auto_labels(categories)
-                    starting = starting_candidate(starting.model_id, run.run_id, reused)
+                    starting = starting_candidate(starting_model, run.run_id, reused)
                     if not reused:
                         auto_label(dataset, model_id=starting.model_id, sequences=[sequence], keyframes=keyframes,
                                    to_end=to_end, init_run_id=init_run, run_id=starting.label_run_id,
@@ -237,14 +238,15 @@ def auto_label_kitti(
                            keyframes=keyframes, to_end=to_end, init_run_id=init_run, labeller=labeller,
                            run_id=label_run, store_root=store_root)  # fmt: skip
             export_labels(run.store, dataset, sequence, label_run, root / "calib" / f"{sequence}.txt", Path(out))
-    line = None
+    line = starting_run_id = None
     if adapt:  # from the run record, so a completed run answers the same
         recorded = run_metrics(run.store, run.run_id)
         selection = selection_from_metrics(recorded)
-        starting = starting_candidate(starting.model_id, run.run_id, recorded.get(STARTING_LABELS_REUSED) == 1.0)
+        starting = starting_candidate(starting_model, run.run_id, recorded.get(STARTING_LABELS_REUSED) == 1.0)
         kept = chosen(selection, starting, adapted)
         label_run, final_model, line = kept.label_run_id, kept.model_id, selection_line(selection, starting, adapted)
+        starting_run_id = starting.label_run_id if selection is not None else None  # no selection: never labelled
         get_run_logger().info(line)
     metrics = run_metrics(run.store, label_run)
     return KittiLabels(run.run_id, dataset, label_run, final_model, Path(out) / f"{sequence}.txt", metrics, line,
-                       starting.label_run_id if adapt else None)  # fmt: skip
+                       starting_run_id)  # fmt: skip

@@ -196,6 +196,7 @@ def test_kitti_files_in_and_out_with_a_keyframes_only_label_file(store: Store, s
     result = auto_label_kitti(str(sim_root), "0001", str(init), str(tmp_path / "pred"), keyframes=1,
                               model_id=MODEL, run_id="kitti-1", store_root=str(store.root))  # fmt: skip
     assert result.path == tmp_path / "pred" / "0001.txt" and result.label_run_id == "kitti-1.label"
+    assert result.starting_run_id is None and result.selection is None  # no --adapt: no starting labels
     predicted = {t.track_id: t for t in read_labels(result.path, calib)}
     assert sorted(predicted) == sorted(t.track_id for t in keyframes)
     for key in keyframes:
