@@ -113,16 +113,16 @@ def labelled_count(ratio: float, train_sequences: int) -> int:
 
 
 def plan(args: argparse.Namespace) -> list[Stage]:
-    """Every stage, the long mixed stages early so that processes finish together."""
+    """Every stage, ratio by ratio in the order given (each ratio's seeds together, so a run cut
+    short has whole columns), the ablation after its ratio's table rows, 100 % last."""
     stages = []
-    for seed in args.seeds:
-        stages += [Stage("supervised", r, seed, args.out) for r in [*args.ratios, 1.0]]
-        for r in args.ratios:
-            stages += [Stage("semim", r, seed, args.out), Stage("semim_paper", r, seed, args.out)]
-            if math.isclose(r, args.ablation_ratio):
-                stages += [Stage("ablation", r, seed, args.out, variant) for variant in ABLATION]
-            stages.append(Stage("control", r, seed, args.out))
-    return stages
+    for r in args.ratios:
+        for seed in args.seeds:
+            stages += [Stage("supervised", r, seed, args.out), Stage("semim", r, seed, args.out),
+                       Stage("semim_paper", r, seed, args.out), Stage("control", r, seed, args.out)]  # fmt: skip
+        if math.isclose(r, args.ablation_ratio):
+            stages += [Stage("ablation", r, seed, args.out, variant) for seed in args.seeds for variant in ABLATION]
+    return stages + [Stage("supervised", 1.0, seed, args.out) for seed in args.seeds]
 
 
 def claim(stage: Stage) -> bool:
@@ -250,6 +250,8 @@ def main() -> None:
     parser.add_argument("--max-steps-per-epoch", type=int, default=60)
     parser.add_argument("--ablation-ratio", type=float, default=0.2, help="ratio of the ablation; 0: none")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--report-only", action="store_true",
+                        help="train nothing: write the results and the table from the stages done so far")  # fmt: skip
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -258,6 +260,13 @@ def main() -> None:
     base = semim_preset("cpu")
     base = replace(base, categories=(CATEGORY,), train=replace(base.train, threads=args.threads))
     stages = plan(args)
+    if args.report_only:
+        done = [s for s in stages if s.marker(".done").is_file()]
+        for stage in stages:
+            if stage not in done:
+                print(f"not run yet: {stage.name}")
+        assemble(args, done)
+        return
     while True:
         pending = [s for s in stages if not s.marker(".done").is_file()]
         if not pending:
