@@ -18,9 +18,10 @@ At 100 % there is nothing unlabelled: that column has the supervised row only. T
 ``--ablation-ratio`` (0: none) trains the tuned mixed stage without the cycle loss and/or
 delete-cut-paste, for every seed.
 
-Stages are a work queue under --out: a process claims a stage by creating its ``.claim`` file,
-marks it ``.done`` when its checkpoint and test report are written, and takes the next stage whose
-inputs are ready. Start the same command in several processes to share the work (one thread each
+Stages are a work queue under --out: a process claims a stage by creating its ``.claim`` file
+(holding its process id), marks it ``.done`` when its checkpoint and test report are written, and
+takes the next stage whose inputs are ready; the same command started again resumes, taking over the
+stages whose process is gone. Start the same command in several processes to share the work (one thread each
 on a 2-core machine); whichever finds everything done writes ``benchmarks/results/label_efficiency.json``
 (``--results``: one row per method, fraction and seed) and prints the table (label_efficiency_table).
 
@@ -126,13 +127,31 @@ def plan(args: argparse.Namespace) -> list[Stage]:
 
 
 def claim(stage: Stage) -> bool:
-    """True when this process now owns ``stage`` (atomic create of its claim file)."""
+    """True when this process now owns ``stage``: its claim file, holding this process's id, is
+    linked into place atomically (so a reader never finds it empty)."""
     stage.checkpoint.parent.mkdir(parents=True, exist_ok=True)
+    mine = stage.marker(f".claim.{os.getpid()}.tmp")
+    mine.write_text(str(os.getpid()))
     try:
-        os.close(os.open(stage.marker(".claim"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        os.link(mine, stage.marker(".claim"))
     except FileExistsError:
         return False
+    finally:
+        mine.unlink()
     return True
+
+
+def release_stale_claims(stages: list[Stage]) -> None:
+    """Remove the claims of unfinished stages whose process is gone (killed, or a session ended),
+    so that the queue resumes; the work queue runs on one machine."""
+    for stage in stages:
+        path = stage.marker(".claim")
+        if not path.is_file() or stage.marker(".done").is_file():
+            continue
+        holder = path.read_text().strip()
+        if not holder.isdigit() or not Path(f"/proc/{holder}").exists():
+            print(f"resuming {stage.name}: its claim by process {holder or '?'} is stale")
+            path.unlink(missing_ok=True)
 
 
 def write_pickle(path: Path, value: object) -> None:
@@ -267,6 +286,7 @@ def main() -> None:
                 print(f"not run yet: {stage.name}")
         assemble(args, done)
         return
+    release_stale_claims(stages)
     while True:
         pending = [s for s in stages if not s.marker(".done").is_file()]
         if not pending:

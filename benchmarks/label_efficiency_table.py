@@ -67,6 +67,16 @@ def difference(a: Cell, b: Cell) -> tuple[float, float, bool]:
     return gap, error, abs(gap) > 2 * error
 
 
+def paired_difference(rows: list[ResultRow], a: str, b: str, fraction: float) -> tuple[float, float, int] | None:
+    """Success of ``a`` minus ``b`` seed by seed (both rows of a seed share its data and initial
+    weights): (mean gap, its standard error, seeds); None without two common seeds."""
+    by_seed = {(r.method, r.seed): r.success for r in rows if math.isclose(r.labelled_fraction, fraction)}
+    gaps = [by_seed[a, seed] - by_seed[b, seed] for (m, seed) in by_seed if m == a and (b, seed) in by_seed]
+    if len(gaps) < 2:
+        return None
+    return statistics.fmean(gaps), statistics.stdev(gaps) / math.sqrt(len(gaps)), len(gaps)
+
+
 def format_table(rows: list[ResultRow]) -> str:
     """Success and Precision (mean ± sd over seeds) per method and fraction, then the comparisons."""
     fractions = sorted({row.labelled_fraction for row in rows})
@@ -91,6 +101,18 @@ def format_table(rows: list[ResultRow]) -> str:
                 continue
             gap, error, counts = difference(left, right)
             out.append(f"{gap:+.1f} ± {error:.1f}" + (" **counts**" if counts else ""))
+        lines.append(f"| {a} − {b} | " + " | ".join(out) + " |")
+    lines += ["", "The same differences seed by seed (mean ± standard error of the per-seed gaps; counts: > 2 SE)", ""]
+    lines += ["| comparison | " + " | ".join(head) + " |", "|---" * (len(head) + 1) + "|"]
+    for a, b in COMPARISONS:
+        out = []
+        for fraction in fractions:
+            paired = paired_difference(rows, a, b, fraction)
+            if paired is None:
+                out.append("–")
+                continue
+            gap, error, _ = paired
+            out.append(f"{gap:+.1f} ± {error:.1f}" + (" **counts**" if abs(gap) > 2 * error else ""))
         lines.append(f"| {a} − {b} | " + " | ".join(out) + " |")
     return "Success / Precision on the test Cars, mean ± sd over training seeds (n)\n\n" + "\n".join(lines)
 
