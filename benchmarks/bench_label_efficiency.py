@@ -45,9 +45,10 @@ from label_efficiency_table import ResultRow, format_table, write_results  # thi
 from autolabel.data.kitti import list_kitti_sequences, read_kitti_sequence
 from autolabel.data.types import LabelledSequence, Track
 from autolabel.metrics import format_comparison
-from autolabel.semi.config import SemimConfig, semim_preset
+from autolabel.semi.config import PSEUDO_LABELLERS, SemimConfig, semim_preset
 from autolabel.semi.pipeline import mixed_train, pretrain, pseudo_label
 from autolabel.semi.pseudo_label import first_boxes_of
+from autolabel.semi.pseudo_quality import pseudo_label_quality, score_pseudo_boxes
 from autolabel.sim.simulate import simulate_dataset
 from autolabel.train.checkpoint import load_checkpoint
 from autolabel.train.engine import evaluate
@@ -218,8 +219,27 @@ def ready(stage: Stage) -> bool:
     return stage.method in ("supervised", "control") or (stage.folder / "supervised.done").is_file()
 
 
-def assemble(args: argparse.Namespace, stages: list[Stage]) -> None:
-    """Write the results file and print the table and the ablation from the stages' reports."""
+def pseudo_label_table(stages: list[Stage], train_set: list[LabelledSequence]) -> str:
+    """The quality of the pseudo labels the mixed stages trained on, per labeller, ratio and seed,
+    against the unlabelled sequences' hidden truth (autolabel.semi.pseudo_quality)."""
+    lines = ["| labeller | labelled | seed | boxes | mean IoU | IoU > 0.5 | mean confidence | Spearman |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for folder, ratio, seed in sorted({(s.folder, s.ratio, s.seed) for s in stages if s.method != "supervised"}):
+        rest = train_set[labelled_count(ratio, len(train_set)) :]
+        for labeller in PSEUDO_LABELLERS:
+            cache = folder / f"pseudo-{labeller}.pkl"
+            if not cache.is_file():
+                continue
+            tracks = pickle.loads(cache.read_bytes())
+            pseudo = [LabelledSequence(s.sequence, t) for s, t in zip(rest, tracks, strict=True)]
+            q = pseudo_label_quality(score_pseudo_boxes(rest, pseudo))
+            lines.append(f"| {labeller} | {round(ratio * 100)} % | {seed} | {q['boxes']:.0f} | {q['mean_iou']:.3f} | "
+                         f"{q['share_good'] * 100:.1f} % | {q['mean_score']:.3f} | {q['spearman']:.2f} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def assemble(args: argparse.Namespace, stages: list[Stage], train_set: list[LabelledSequence]) -> None:
+    """Write the results file and print the table, the ablation and the pseudo labels' quality."""
     results = {s: pickle.loads(s.marker(".report.pkl").read_bytes()) for s in stages}
     rows = [
         ResultRow(
@@ -242,8 +262,10 @@ def assemble(args: argparse.Namespace, stages: list[Stage]) -> None:
         if ablation and both:
             heading = f"\n\nAblation at {round(args.ablation_ratio * 100)}% labelled, seed {seed}:\n"
             table += heading + format_comparison(ablation | {"SEMIM (both)": both[0]})
+    table += "\n\nPseudo labels of the unlabelled training sequences against their hidden truth:\n\n"
+    table += pseudo_label_table(stages, train_set)
     minutes = sum(r["minutes"] for r in results.values())
-    table += f"\n\n{len(stages)} stages, {minutes:.0f} min of training and testing in all"
+    table += f"\n\n{len(stages)} stages, {minutes:.0f} min of pseudo-labelling and training in all (tests not counted)"
     print(table)
     (args.out / "label_efficiency.md").write_text(table + "\n")
 
@@ -284,7 +306,7 @@ def main() -> None:
         for stage in stages:
             if stage not in done:
                 print(f"not run yet: {stage.name}")
-        assemble(args, done)
+        assemble(args, done, train_set)
         return
     release_stale_claims(stages)
     while True:
@@ -296,7 +318,7 @@ def main() -> None:
             time.sleep(10)  # the rest is claimed by other processes or waits for their models
             continue
         run_stage(stage, args, train_set, test_set, base)
-    assemble(args, stages)
+    assemble(args, stages, train_set)
 
 
 if __name__ == "__main__":
