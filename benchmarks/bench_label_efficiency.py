@@ -36,6 +36,7 @@ import math
 import os
 import pickle
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -270,8 +271,9 @@ def assemble(args: argparse.Namespace, stages: list[Stage], train_set: list[Labe
     (args.out / "label_efficiency.md").write_text(table + "\n")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def argument_parser(description: str = __doc__) -> argparse.ArgumentParser:
+    """The options of this benchmark (bench_semim_budget.py adds its own to them)."""
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/out/label_efficiency"))
     parser.add_argument("--results", type=Path, default=Path("benchmarks/results/label_efficiency.json"))
     parser.add_argument("--train-sequences", type=int, default=20)
@@ -293,13 +295,36 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--report-only", action="store_true",
                         help="train nothing: write the results and the table from the stages done so far")  # fmt: skip
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    return parser
 
+
+def benchmark_data(args: argparse.Namespace) -> tuple[list[LabelledSequence], list[LabelledSequence], SemimConfig]:
+    """-> (training sequences, test sequences, the cpu SEMIM settings on Cars), simulated once."""
+    torch.set_num_threads(args.threads)
     train_set = simulated(args.out / "train", args.train_sequences, args.frames, seed=303)
     test_set = simulated(args.out / "test", args.test_sequences, args.frames, seed=404)
     base = semim_preset("cpu")
-    base = replace(base, categories=(CATEGORY,), train=replace(base.train, threads=args.threads))
+    return train_set, test_set, replace(base, categories=(CATEGORY,), train=replace(base.train, threads=args.threads))
+
+
+def work_through(stages: list[Stage], run: Callable[[Stage], None]) -> None:
+    """Run every stage not done yet, sharing them with other processes through the claims; returns
+    when all are done (by this process or others)."""
+    release_stale_claims(stages)
+    while True:
+        pending = [s for s in stages if not s.marker(".done").is_file()]
+        if not pending:
+            return
+        stage = next((s for s in pending if ready(s) and claim(s)), None)
+        if stage is None:
+            time.sleep(10)  # the rest is claimed by other processes or waits for their models
+            continue
+        run(stage)
+
+
+def main() -> None:
+    args = argument_parser().parse_args()
+    train_set, test_set, base = benchmark_data(args)
     stages = plan(args)
     if args.report_only:
         done = [s for s in stages if s.marker(".done").is_file()]
@@ -308,16 +333,7 @@ def main() -> None:
                 print(f"not run yet: {stage.name}")
         assemble(args, done, train_set)
         return
-    release_stale_claims(stages)
-    while True:
-        pending = [s for s in stages if not s.marker(".done").is_file()]
-        if not pending:
-            break
-        stage = next((s for s in pending if ready(s) and claim(s)), None)
-        if stage is None:
-            time.sleep(10)  # the rest is claimed by other processes or waits for their models
-            continue
-        run_stage(stage, args, train_set, test_set, base)
+    work_through(stages, lambda stage: run_stage(stage, args, train_set, test_set, base))
     assemble(args, stages, train_set)
 
 
