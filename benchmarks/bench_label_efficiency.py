@@ -56,12 +56,16 @@ from autolabel.train.engine import evaluate
 from autolabel.train.pairs import build_pair_specs
 
 CATEGORY = "Car"
+MATCHED_SOURCES = 32
+"""Source draws of the matched delete-cut-paste variant (MotionAugmentConfig.source_candidates)."""
 ABLATION = {
-    "pseudo labels only": {"cycle": False, "dcp": False},
-    "+ cycle loss": {"cycle": True, "dcp": False},
-    "+ delete-cut-paste": {"cycle": False, "dcp": True},
+    "pseudo labels only": {"cycle": False, "dcp": False, "sources": 1},
+    "+ cycle loss": {"cycle": True, "dcp": False, "sources": 1},
+    "+ delete-cut-paste": {"cycle": False, "dcp": True, "sources": 1},
+    "both with matched sources": {"cycle": True, "dcp": True, "sources": MATCHED_SOURCES},
 }
-"""The tuned mixed stage without some of its parts; with both it is the ``semim`` row."""
+"""The tuned mixed stage without some of its parts (with both it is the ``semim`` row), and with
+delete-cut-paste pasting the best-seen of MATCHED_SOURCES source objects instead of a random one."""
 
 
 @dataclass(frozen=True)
@@ -124,7 +128,7 @@ def plan(args: argparse.Namespace) -> list[Stage]:
             stages += [Stage("supervised", r, seed, args.out), Stage("semim", r, seed, args.out),
                        Stage("semim_paper", r, seed, args.out), Stage("control", r, seed, args.out)]  # fmt: skip
         if math.isclose(r, args.ablation_ratio):
-            stages += [Stage("ablation", r, seed, args.out, variant) for seed in args.seeds for variant in ABLATION]
+            stages += [Stage("ablation", r, seed, args.out, v) for seed in args.seeds for v in args.ablation_variants]
     return stages + [Stage("supervised", 1.0, seed, args.out) for seed in args.seeds]
 
 
@@ -198,13 +202,10 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
         pseudo = pseudo_labels_for(stage, rest, stage_config(config, labelled, args.steps, args.max_steps_per_epoch)[0])
         # The mixed stage's epochs cover its labelled pairs as often as pre-training did.
         mixed, steps = stage_config(config, labelled, mixed_steps, args.max_steps_per_epoch)
-        parts = ABLATION.get(stage.variant, {"cycle": True, "dcp": True})
-        mixed = replace(
-            mixed,
-            cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0,
-            motion_augment=replace(mixed.motion_augment,
-                                   probability=mixed.motion_augment.probability if parts["dcp"] else 0.0),
-        )  # fmt: skip
+        parts = ABLATION.get(stage.variant, {"cycle": True, "dcp": True, "sources": 1})
+        motion = replace(mixed.motion_augment, source_candidates=parts["sources"],
+                         probability=mixed.motion_augment.probability if parts["dcp"] else 0.0)  # fmt: skip
+        mixed = replace(mixed, cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0, motion_augment=motion)
         mixed_train(labelled, pseudo, mixed, stage.checkpoint, stage.folder / "supervised.pt", progress=False)
     minutes = (time.perf_counter() - begun) / 60
     loaded = load_checkpoint(stage.checkpoint)
@@ -292,6 +293,14 @@ def argument_parser(description: str = __doc__) -> argparse.ArgumentParser:
                         help="lambda of the tuned SEMIM (pairs weigh lambda x their confidence)")  # fmt: skip
     parser.add_argument("--max-steps-per-epoch", type=int, default=60)
     parser.add_argument("--ablation-ratio", type=float, default=0.2, help="ratio of the ablation; 0: none")
+    parser.add_argument(
+        "--ablation-variants",
+        nargs="+",
+        choices=list(ABLATION),
+        default=list(ABLATION),
+        metavar="VARIANT",
+        help=f"variants of the ablation (default: all: {list(ABLATION)})",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--report-only", action="store_true",
                         help="train nothing: write the results and the table from the stages done so far")  # fmt: skip

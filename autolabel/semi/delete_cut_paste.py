@@ -19,6 +19,7 @@ boxes: (7,) float64 ``(x, y, z, w, l, h, yaw)`` in the same frame, metres, radia
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -40,11 +41,18 @@ class MotionAugmentConfig:
     anchor: where the resized box sits: "center" keeps the destination box's centre (the
         paper's reading), "bottom" keeps its bottom face so a taller object is not sunk into
         the ground.
+    source_candidates: how many source pairs are drawn for one destination; the one the sensor
+        sees most alike (``viewing_mismatch``: range and the face it looks at) is pasted. 1 is
+        the paper's uniform draw. A pasted object keeps its source's points, so a random source
+        shows the wrong density and the wrong faces: with one labelled sequence of 20, 85 % of
+        random sources had over 2x or under 0.5x the true object's points and the median turned
+        the seen face by 99 degrees (benchmarks/results/semim_gradients.md).
     """
 
     gamma: float = 1.25
     probability: float = 0.5
     anchor: Anchor = "center"
+    source_candidates: int = 1
 
     def __post_init__(self) -> None:
         if self.gamma < 1.0:
@@ -53,6 +61,8 @@ class MotionAugmentConfig:
             raise ConfigError(f"MotionAugmentConfig.probability must be in [0, 1], got {self.probability}")
         if self.anchor not in ("center", "bottom"):
             raise ConfigError(f"MotionAugmentConfig.anchor must be 'center' or 'bottom', got {self.anchor!r}")
+        if self.source_candidates < 1:
+            raise ConfigError(f"MotionAugmentConfig.source_candidates must be >= 1, got {self.source_candidates}")
 
 
 @dataclass(frozen=True)
@@ -66,6 +76,19 @@ class BoxedPair:
     points_2: np.ndarray
     box_1: np.ndarray
     box_2: np.ndarray
+
+
+def viewing_mismatch(box_a: np.ndarray, box_b: np.ndarray) -> float:
+    """How differently a sensor at the origin sees two (7,) boxes: |turn of the seen face| / pi +
+    |log2 of the range ratio| (0: alike; a face turned half-way round, or twice the range, is 1).
+
+    The seen face is the sensor's bearing in the box's frame; LiDAR point density falls with the
+    range squared, so twice the range is about a quarter of the points.
+    """
+    bearing = [math.atan2(b[1], b[0]) - b[6] for b in (box_a, box_b)]
+    turn = abs(math.atan2(math.sin(bearing[0] - bearing[1]), math.cos(bearing[0] - bearing[1])))
+    ranges = [max(math.hypot(b[0], b[1]), 0.1) for b in (box_a, box_b)]
+    return turn / math.pi + abs(math.log2(ranges[0] / ranges[1]))
 
 
 def delete_points(points: np.ndarray, box: np.ndarray, gamma: float = 1.25) -> np.ndarray:

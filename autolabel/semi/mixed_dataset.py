@@ -132,6 +132,16 @@ class MixedPairDataset(torch.utils.data.Dataset):
         self.sources = SourcePairSampler(labelled)
 
     @property
+    def labelled_pairs(self) -> PairDataset:
+        """The labelled pairs (indices 0 .. n_labelled - 1), as the supervised pipeline gives them."""
+        return self._labelled
+
+    @property
+    def pseudo_pairs(self) -> PairDataset:
+        """The pseudo-labelled pairs before delete-cut-paste (indices n_labelled onwards)."""
+        return self._pseudo
+
+    @property
     def specs(self) -> list[PairSpec]:
         """Every pair spec, in index order (labelled first)."""
         return self._labelled.specs + self._pseudo.specs
@@ -175,9 +185,12 @@ class MixedPairDataset(torch.utils.data.Dataset):
             return None
         exclude = None if unlabelled else (spec.sequence_index, spec.track_index)
         interval = spec.cur_frame - spec.prev_frame
-        source = self.sources.sample(interval, rng, category=track.category, exclude=exclude)
         box_1, box_2 = track.box_at(spec.prev_frame), track.box_at(spec.cur_frame)
-        if source is None or box_1 is None or box_2 is None:
+        if box_1 is None or box_2 is None:
+            return None
+        source = self.sources.sample(interval, rng, category=track.category, exclude=exclude, like=box_1,
+                                     candidates=self.motion.source_candidates)  # fmt: skip
+        if source is None:
             return None
         frames = labelled.sequence.frames
         dest = BoxedPair(frames[spec.prev_frame].points, frames[spec.cur_frame].points, box_1, box_2)

@@ -88,6 +88,39 @@ def _batches(
     return Batches(loader, (sampler, dataset))
 
 
+def mixed_pair_dataset(
+    labelled: Sequence[LabelledSequence],
+    pseudo_labelled: Sequence[LabelledSequence],
+    config: TrainConfig,
+    semim_config: SemimConfig,
+) -> MixedPairDataset:
+    """The mixed stage's training pairs: the labelled sequences' and the pseudo-labelled ones' (cut
+    to their confident prefixes or leading frames when ``semim_config`` says so), each pseudo pair
+    weighing lambda (x its confidence). config: the stage's TrainConfig (``stage_config``).
+    InputError when either set has no training pair of the configured categories.
+    """
+    categories = config.pairs.categories
+    if semim_config.pseudo_min_confidence is not None:
+        pseudo_labelled = confident_prefixes(pseudo_labelled, semim_config.pseudo_min_confidence)
+    if semim_config.pseudo_max_frames is not None:
+        pseudo_labelled = leading_frames(pseudo_labelled, semim_config.pseudo_max_frames)
+    labelled_specs = build_pair_specs(labelled, config.pairs)
+    by_confidence = semim_config.pseudo_weighting == "confidence"
+    pseudo_specs = pseudo_pair_specs(pseudo_labelled, config.pairs, semim_config.unlabelled_weight, by_confidence)
+    floor, window = semim_config.pseudo_min_confidence, semim_config.pseudo_max_frames
+    cut = "" if floor is None else f" (pseudo tracks cut before their first score below {floor})"
+    cut += "" if window is None else f" (pseudo tracks cut to their first {window} frames)"
+    for name, specs, hint in (("labelled", labelled_specs, ""), ("pseudo-labelled", pseudo_specs, cut)):
+        if not specs:
+            raise InputError(None, f"no {name} training pair of {' / '.join(categories)} for SEMIM{hint}")
+    return MixedPairDataset(
+        labelled, pseudo_labelled, labelled_specs, pseudo_specs,
+        config.augment if config.use_augmentation else None, config.search, semim_config.motion_augment,
+        gt_motion_augment=semim_config.gt_motion_augment, labelled_cycle=semim_config.labelled_cycle,
+        cycle_reach=semim_config.cycle_reach_m, seed=config.seed, min_ref_points=config.pairs.min_prev_points,
+    )  # fmt: skip
+
+
 def mixed_train(
     labelled: Sequence[LabelledSequence],
     pseudo_labelled: Sequence[LabelledSequence],
@@ -119,25 +152,8 @@ def mixed_train(
     config = stage_config(train_config, categories, model_config)
     log_path = Path(config.log_path) if config.log_path else out.with_suffix(".csv")
     with training_session(config) as context:
-        if semim_config.pseudo_min_confidence is not None:
-            pseudo_labelled = confident_prefixes(pseudo_labelled, semim_config.pseudo_min_confidence)
-        if semim_config.pseudo_max_frames is not None:
-            pseudo_labelled = leading_frames(pseudo_labelled, semim_config.pseudo_max_frames)
-        labelled_specs = build_pair_specs(labelled, config.pairs)
-        by_confidence = semim_config.pseudo_weighting == "confidence"
-        pseudo_specs = pseudo_pair_specs(pseudo_labelled, config.pairs, semim_config.unlabelled_weight, by_confidence)
-        floor, window = semim_config.pseudo_min_confidence, semim_config.pseudo_max_frames
-        cut = "" if floor is None else f" (pseudo tracks cut before their first score below {floor})"
-        cut += "" if window is None else f" (pseudo tracks cut to their first {window} frames)"
-        for name, specs, hint in (("labelled", labelled_specs, ""), ("pseudo-labelled", pseudo_specs, cut)):
-            if not specs:
-                raise InputError(None, f"no {name} training pair of {' / '.join(categories)} for SEMIM{hint}")
-        dataset = MixedPairDataset(
-            labelled, pseudo_labelled, labelled_specs, pseudo_specs,
-            config.augment if config.use_augmentation else None, config.search, semim_config.motion_augment,
-            gt_motion_augment=semim_config.gt_motion_augment, labelled_cycle=semim_config.labelled_cycle,
-            cycle_reach=semim_config.cycle_reach_m, seed=config.seed, min_ref_points=config.pairs.min_prev_points,
-        )  # fmt: skip
+        dataset = mixed_pair_dataset(labelled, pseudo_labelled, config, semim_config)
+        labelled_specs, pseudo_specs = dataset.labelled_pairs.specs, dataset.pseudo_pairs.specs
         batches = _batches(dataset, len(labelled_specs), len(pseudo_specs), config, semim_config, context)
         provenance: dict[str, Any] = {
             "stage": PROVENANCE_STAGE,
@@ -146,7 +162,7 @@ def mixed_train(
             "parent": None if parent is None else str(parent),
             "parent_sha256": None if parent is None or not Path(parent).is_file() else file_sha256(Path(parent)),
             "labelled": _data_summary(labelled, labelled_specs),
-            "pseudo": _data_summary(pseudo_labelled, pseudo_specs),
+            "pseudo": _data_summary(dataset.pseudo_pairs.sequences, pseudo_specs),
             "semim_config": config_to_dict(semim_config),
         }
         # The initial weights: a new model, unless fine-tuning the parent.

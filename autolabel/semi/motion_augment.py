@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autolabel.data.types import LabelledSequence, Track
-from autolabel.semi.delete_cut_paste import BoxedPair, MotionAugmentConfig, delete_cut_paste_pair
+from autolabel.semi.delete_cut_paste import BoxedPair, MotionAugmentConfig, delete_cut_paste_pair, viewing_mismatch
 
 
 @dataclass(frozen=True)
@@ -70,13 +70,34 @@ class SourcePairSampler:
         rng: np.random.Generator,
         category: str | None = None,
         exclude: tuple[int, int] | None = None,
+        like: np.ndarray | None = None,
+        candidates: int = 1,
     ) -> SourcePair | None:
         """A random source pair ``interval`` frames apart, or None when no track has one.
 
         category: only tracks of this category (paste a car into a car's box).
         exclude: a (sequence_index, track_index) never drawn, e.g. the destination's own track
             in the GT-based variant, so the augmentation shows another object's appearance.
+        like / candidates: with a (7,) destination box and candidates > 1, draw that many pairs
+            and return the one whose first box the sensor sees most like ``like``
+            (``viewing_mismatch``); candidates = 1 is the uniform draw, whatever ``like``.
         """
+        first = self._sample_one(interval, rng, category, exclude)
+        if like is None or candidates == 1 or first is None:
+            return first
+        drawn = [first] + [self._sample_one(interval, rng, category, exclude) for _ in range(candidates - 1)]
+        return min(drawn, key=lambda source: viewing_mismatch(like, self.box(source)))
+
+    def box(self, source: SourcePair) -> np.ndarray:
+        """(7,) the source object's box in its first frame."""
+        box = self.sequences[source.sequence_index].tracks[source.track_index].box_at(source.frame_1)
+        if box is None:
+            raise KeyError(f"source track {source.track_index} has no box at frame {source.frame_1}")
+        return box
+
+    def _sample_one(
+        self, interval: int, rng: np.random.Generator, category: str | None, exclude: tuple[int, int] | None
+    ) -> SourcePair | None:
         starts = self.starts(interval)
         eligible = [
             k
@@ -150,7 +171,8 @@ def motion_augment(
     config = config or MotionAugmentConfig()
     if rng.random() >= config.probability:
         return dest, None
-    source = sampler.sample(interval, rng, category=category, exclude=exclude)
+    source = sampler.sample(interval, rng, category=category, exclude=exclude, like=dest.box_1,
+                            candidates=config.source_candidates)  # fmt: skip
     if source is None:
         return dest, None
     augmented = delete_cut_paste_pair(dest, sampler.load(source), gamma=config.gamma, anchor=config.anchor)

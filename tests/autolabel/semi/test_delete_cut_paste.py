@@ -153,10 +153,13 @@ def test_pair_keeps_the_destination_motion(box_1, offset) -> None:
 
 
 def test_config_rejects_bad_values() -> None:
-    assert MotionAugmentConfig() == MotionAugmentConfig(gamma=1.25, probability=0.5, anchor="center")
+    assert MotionAugmentConfig() == MotionAugmentConfig(gamma=1.25, probability=0.5, anchor="center",
+                                                        source_candidates=1)  # fmt: skip
     with pytest.raises(ConfigError):
         MotionAugmentConfig(gamma=0.9)
     with pytest.raises(ConfigError):
         MotionAugmentConfig(probability=1.5)
     with pytest.raises(ConfigError):
         MotionAugmentConfig(anchor="top")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="source_candidates"):
+        MotionAugmentConfig(source_candidates=0)

@@ -11,7 +11,7 @@ import torch
 from autolabel.data.types import LabelledSequence
 from autolabel.geometry import points_in_box, rtm_between
 from autolabel.search_region import SearchRegionConfig
-from autolabel.semi.delete_cut_paste import MotionAugmentConfig
+from autolabel.semi.delete_cut_paste import MotionAugmentConfig, viewing_mismatch
 from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset, pseudo_pair_specs
 from autolabel.train.augment import AugmentConfig
 from autolabel.train.dataset import PairDataset
@@ -27,11 +27,12 @@ def scenes() -> tuple[LabelledSequence, LabelledSequence]:
     return labelled_and_pseudo()
 
 
-def _dataset(scenes, probability: float = 0.5, augment: AugmentConfig | None = None, seed: int = 0, **kw):
+def _dataset(scenes, probability: float = 0.5, augment: AugmentConfig | None = None, seed: int = 0,
+             candidates: int = 1, **kw):  # fmt: skip
     labelled, pseudo = scenes
     return MixedPairDataset(
         [labelled], [pseudo], build_pair_specs([labelled]), pseudo_pair_specs([pseudo], PairConfig(), LAMBDA),
-        augment, SEARCH, MotionAugmentConfig(probability=probability), seed=seed, **kw,
+        augment, SEARCH, MotionAugmentConfig(probability=probability, source_candidates=candidates), seed=seed, **kw,
     )  # fmt: skip
 
 
@@ -105,6 +106,29 @@ def test_delete_cut_paste_aligns_points_with_the_pseudo_boxes_and_keeps_their_mo
         np.testing.assert_allclose(rtm_between(after.gt_prev, after.gt_cur), rtm_between(dest_prev, dest_cur),
                                    atol=1e-12)  # fmt: skip
         assert after.weight == LAMBDA
+
+
+def test_matched_sources_paste_the_labelled_car_the_sensor_sees_most_alike(scenes) -> None:
+    labelled, pseudo = scenes
+    cars = [t for t in labelled.tracks if t.category == "Car"]
+    assert len(cars) == 2 and tuple(cars[0].boxes[0, 3:6]) != tuple(cars[1].boxes[0, 3:6])
+    uniform, matched = _dataset(scenes, probability=1.0), _dataset(scenes, probability=1.0, candidates=32)
+    chosen = {"uniform": [], "matched": [], "best": []}
+    for index in range(uniform.n_labelled, len(uniform)):
+        spec = uniform.specs[index]
+        dest = pseudo.tracks[spec.track_index]
+        if dest.category != "Car":
+            continue
+        like = dest.box_at(spec.prev_frame)
+        # The car whose boxes (any frame with a next one) the sensor sees most like the destination.
+        closest = [min(viewing_mismatch(like, box) for box in car.boxes[:-1]) for car in cars]
+        chosen["best"].append(int(np.argmin(closest)))
+        for name, dataset in (("uniform", uniform), ("matched", matched)):
+            size = tuple(dataset[index].pair.gt_prev[3:6])
+            chosen[name].append([tuple(car.boxes[0, 3:6]) for car in cars].index(size))
+    best = np.array(chosen["best"])
+    assert np.mean(np.array(chosen["matched"]) == best) == 1.0
+    assert 0.2 < np.mean(np.array(chosen["uniform"]) == best) < 0.9  # a coin between the two cars
 
 
 def test_gt_based_variant_pastes_another_track_into_labelled_pairs(scenes) -> None:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from autolabel.data.types import Frame, LabelledSequence, Sequence, Track
 from autolabel.geometry import box_to_world, points_in_box, rtm_between
-from autolabel.semi.delete_cut_paste import BoxedPair, MotionAugmentConfig
+from autolabel.semi.delete_cut_paste import BoxedPair, MotionAugmentConfig, viewing_mismatch
 from autolabel.semi.motion_augment import SourcePairSampler, motion_augment, pair_starts, sample_source_pair
 
 
@@ -77,6 +79,41 @@ def test_sampler_filters_category_and_excludes_a_track() -> None:
     assert all(sampler.sample(1, rng, category="Pedestrian").track_index == 1 for _ in range(20))
     assert all(sampler.sample(1, rng, exclude=(0, 1)).track_index == 0 for _ in range(20))
     assert sampler.sample(1, rng, category="Cyclist") is None
+
+
+def box_at(range_m: float, bearing: float, yaw: float) -> np.ndarray:
+    return np.array([range_m * np.cos(bearing), range_m * np.sin(bearing), -0.9, 1.8, 4.2, 1.5, yaw])
+
+
+@given(st.floats(2.0, 60.0), st.floats(-np.pi, np.pi), st.floats(-np.pi, np.pi), st.floats(-np.pi, np.pi))
+def test_viewing_mismatch_counts_range_doublings_and_half_turns(range_m: float, bearing: float, yaw: float,
+                                                                turn: float) -> None:  # fmt: skip
+    box = box_at(range_m, bearing, yaw)
+    assert viewing_mismatch(box, box) == pytest.approx(0.0, abs=1e-9)
+    # Moving round the sensor with the box (bearing and heading together) shows the same face.
+    assert viewing_mismatch(box, box_at(range_m, bearing + turn, yaw + turn)) == pytest.approx(0.0, abs=1e-9)
+    assert viewing_mismatch(box, box_at(2 * range_m, bearing, yaw)) == pytest.approx(1.0)
+    assert viewing_mismatch(box, box_at(range_m, bearing, yaw + np.pi)) == pytest.approx(1.0)
+    other = box_at(range_m * 1.5, bearing, yaw + turn)
+    assert viewing_mismatch(box, other) == pytest.approx(viewing_mismatch(other, box))
+    assert viewing_mismatch(box, other) == pytest.approx(abs(turn) / np.pi + np.log2(1.5))
+
+
+def test_sampler_with_candidates_pastes_the_source_seen_most_alike() -> None:
+    # Four cars ahead at 5, 10, 20 and 40 m (then moving away 0.8 m per frame); the destination at 10 m.
+    tracks = tuple(make_track(k, [0, 1, 2], x0=x0) for k, x0 in enumerate((5.0, 10.0, 20.0, 40.0)))
+    sampler = SourcePairSampler([labelled_scene(tracks, 3)])
+    like = box_at(10.0, 0.0, 0.0)
+    matched = [sampler.sample(1, np.random.default_rng(seed), like=like, candidates=16) for seed in range(50)]
+    assert {source.track_index for source in matched} == {1}  # the 10 m car, at 10 or 10.8 m
+    assert all(source.frame_1 in (0, 1) for source in matched)
+    # One candidate is the paper's uniform draw: the same draws as without a destination box.
+    uniform = [sampler.sample(1, np.random.default_rng(seed), like=like, candidates=1) for seed in range(50)]
+    assert uniform == [sampler.sample(1, np.random.default_rng(seed)) for seed in range(50)]
+    assert len({source.track_index for source in uniform}) == 4
+    mismatch = {name: np.mean([viewing_mismatch(like, sampler.box(s)) for s in draws])
+                for name, draws in (("matched", matched), ("uniform", uniform))}  # fmt: skip
+    assert mismatch["matched"] < 0.1 < 0.5 < mismatch["uniform"]
 
 
 def test_load_returns_the_source_sweeps_and_boxes() -> None:
