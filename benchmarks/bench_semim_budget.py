@@ -96,7 +96,10 @@ def crossing(gaps: dict[int, list[float]]) -> str:
         return "one budget only: no trend"
     (b0, g0), (b1, g1) = points[0], points[-1]
     slope = (g1 - g0) / (math.log2(b1) - math.log2(b0))
-    return f"the mean gap does not cross zero between {b0:,} and {b1:,} steps ({slope:+.1f} per doubling)"
+    text = f"the mean gap does not cross zero between {b0:,} and {b1:,} steps ({slope:+.1f} per doubling"
+    if slope * g1 < 0:  # heading for zero: where the same slope would reach it (an extrapolation)
+        text += f"; at that slope it would cross near {b1 * 2 ** (-g1 / slope):,.0f} steps"
+    return text + ")"
 
 
 def format_budget_table(rows: list[ResultRow]) -> str:
@@ -130,8 +133,11 @@ def plot(rows: list[ResultRow], path: Path) -> None:
     for budget, values in gaps.items():
         right.scatter([budget] * len(values), values, color="grey", alpha=0.6)
     right.axhline(0, color="red", linestyle=":")
+    budgets = sorted({r.steps for r in rows})
     for axis, label in ((left, "OPE Success, test Cars"), (right, "SEMIM − control (Success)")):
         axis.set_xscale("log", base=2)
+        axis.set_xticks(budgets, [f"{b:,}" for b in budgets])
+        axis.minorticks_off()
         axis.set_xlabel("optimiser steps of the mixed stage / the control")
         axis.set_ylabel(label)
         axis.grid(alpha=0.3)

@@ -134,9 +134,9 @@ def realism(twins: list[LabelledSequence], dataset: MixedPairDataset, pairs: np.
             candidates: int, rng: np.random.Generator) -> dict[str, list[float]]:  # fmt: skip
     """Per reference frame of ``pairs`` (pseudo pair indices), with a labelled source object of the
     same interval drawn as delete-cut-paste draws it (the best of ``candidates``): ghost share,
-    pasted / true point count, |change of viewing angle| in degrees."""
+    pasted / true point count, |change of viewing angle| in degrees, and which source object it was."""
     sources = SourcePairSampler(dataset.labelled_pairs.sequences)
-    out: dict[str, list[float]] = {"ghost": [], "density": [], "view": []}
+    out: dict[str, list[float]] = {"ghost": [], "density": [], "view": [], "source": []}
     for j in pairs:
         spec = dataset.pseudo_pairs.specs[j]
         labels = dataset.pseudo_pairs.sequences[spec.sequence_index].tracks[spec.track_index]
@@ -154,6 +154,7 @@ def realism(twins: list[LabelledSequence], dataset: MixedPairDataset, pairs: np.
         out["density"].append(pasted / float(inside.sum()))
         turn = view_angle(pseudo_box) - view_angle(pair.box_1)
         out["view"].append(abs(math.degrees(math.atan2(math.sin(turn), math.cos(turn)))))
+        out["source"].append(source.sequence_index * 100_000 + source.track_index)
     return out
 
 
@@ -172,6 +173,9 @@ def realism_table(by_candidates: dict[int, dict[str, list[float]]]) -> str:
             low, median, high = (number.format(q) for q in np.quantile(values, [0.25, 0.5, 0.75]))
             share = f"{np.mean(flagged(values)) * 100:.0f} % {says}"
             lines.append(f"| {draw} | {label} | {median} | {low} - {high} | {share} |")
+        _, uses = np.unique(stats["source"], return_counts=True)
+        lines.append(f"| {draw} | source objects pasted | {len(uses)} distinct | – | "
+                     f"the most used one in {uses.max() / uses.sum() * 100:.0f} % of frames |")  # fmt: skip
     return "\n".join(lines) + f"\n\n{len(next(iter(by_candidates.values()))['ghost'])} reference frames each."
 
 
