@@ -35,16 +35,18 @@ import matplotlib.pyplot as plt  # noqa: E402
 from bench_label_efficiency import Stage, argument_parser, benchmark_data, run_stage, work_through  # noqa: E402
 from label_efficiency_table import ResultRow, write_results  # noqa: E402
 
+from autolabel.semi.config import SemimConfig  # noqa: E402
+
 METHODS = ("control", "semim")
 """The two rows compared: supervised for the mixed stage's steps, and SEMIM as tuned."""
 PRETRAINING = ("supervised.pt", "supervised.done", "pseudo-offline.pkl", "pseudo-forward.pkl")
 """What a budget's stages share with the label-efficiency table's stage of the same seed and ratio."""
 
 
-def budget_stages(args: argparse.Namespace) -> dict[Stage, int]:
+def budget_stages(args: argparse.Namespace, base: SemimConfig) -> dict[Stage, int]:
     """Every stage -> its mixed-stage budget: the table's own stages at its default budget, then
     each of ``--budgets`` (budget by budget, each with every seed, the longer SEMIM run first)."""
-    default = round(args.steps / 0.5)  # the cpu preset's labelled_fraction
+    default = round(args.steps / (base.labelled_fraction or 1.0))  # as bench_label_efficiency.run_stage
     stages = {Stage(m, args.ratio, seed, args.out): default for seed in args.seeds for m in METHODS}
     for budget in args.budgets:
         root = args.out / f"budget-{budget}"
@@ -154,7 +156,7 @@ def main() -> None:
     parser.set_defaults(results=Path("benchmarks/results/semim_budget.json"))
     args = parser.parse_args()
     train_set, test_set, base = benchmark_data(args)
-    stages = budget_stages(args)
+    stages = budget_stages(args, base)
     if not args.report_only:
         budgets = [stage for stage in stages if stage.root != args.out]  # the table's stages are its own work
         for stage in budgets:
