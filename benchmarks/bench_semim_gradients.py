@@ -44,7 +44,7 @@ from autolabel.model.build import build_criterion
 from autolabel.model.loss import TrackingCriterion
 from autolabel.search_region import SearchRegionConfig
 from autolabel.semi.config import semim_preset
-from autolabel.semi.delete_cut_paste import MotionAugmentConfig
+from autolabel.semi.delete_cut_paste import MotionAugmentConfig, seen_face_turn
 from autolabel.semi.mixed_dataset import MixedCollator, MixedPairDataset
 from autolabel.semi.mixed_training import mixed_pair_dataset
 from autolabel.semi.motion_augment import SourcePairSampler
@@ -125,11 +125,6 @@ def gradient_table(rows: dict[str, list[dict[str, torch.Tensor]]]) -> str:
     return "\n".join(lines)
 
 
-def view_angle(box: np.ndarray) -> float:
-    """The sensor's bearing in the box's frame (radians): which face of the object it sees."""
-    return float(math.atan2(box[1], box[0]) - box[6])
-
-
 def realism(twins: list[LabelledSequence], dataset: MixedPairDataset, pairs: np.ndarray, gamma: float,
             candidates: int, rng: np.random.Generator) -> dict[str, list[float]]:  # fmt: skip
     """Per reference frame of ``pairs`` (pseudo pair indices), with a labelled source object of the
@@ -152,8 +147,7 @@ def realism(twins: list[LabelledSequence], dataset: MixedPairDataset, pairs: np.
         pasted = int(points_in_box(pair.points_1[:, :3], pair.box_1).sum())
         out["ghost"].append(float((inside & ~points_in_box(points, pseudo_box, scale=gamma)).sum() / inside.sum()))
         out["density"].append(pasted / float(inside.sum()))
-        turn = view_angle(pseudo_box) - view_angle(pair.box_1)
-        out["view"].append(abs(math.degrees(math.atan2(math.sin(turn), math.cos(turn)))))
+        out["view"].append(math.degrees(seen_face_turn(pseudo_box, pair.box_1)))
         out["source"].append(source.sequence_index * 100_000 + source.track_index)
     return out
 

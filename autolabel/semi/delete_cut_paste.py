@@ -85,10 +85,15 @@ def viewing_mismatch(box_a: np.ndarray, box_b: np.ndarray) -> float:
     The seen face is the sensor's bearing in the box's frame; LiDAR point density falls with the
     range squared, so twice the range is about a quarter of the points.
     """
-    bearing = [math.atan2(b[1], b[0]) - b[6] for b in (box_a, box_b)]
-    turn = abs(math.atan2(math.sin(bearing[0] - bearing[1]), math.cos(bearing[0] - bearing[1])))
     ranges = [max(math.hypot(b[0], b[1]), 0.1) for b in (box_a, box_b)]
-    return turn / math.pi + abs(math.log2(ranges[0] / ranges[1]))
+    return seen_face_turn(box_a, box_b) / math.pi + abs(math.log2(ranges[0] / ranges[1]))
+
+
+def seen_face_turn(box_a: np.ndarray, box_b: np.ndarray) -> float:
+    """|difference| in [0, pi] radians of the sensor's bearing in each (7,) box's frame: how far the
+    face of the object that a sensor at the origin sees turns from one box to the other."""
+    bearing = [math.atan2(b[1], b[0]) - b[6] for b in (box_a, box_b)]
+    return abs(math.atan2(math.sin(bearing[0] - bearing[1]), math.cos(bearing[0] - bearing[1])))
 
 
 def delete_points(points: np.ndarray, box: np.ndarray, gamma: float = 1.25) -> np.ndarray:
