@@ -101,6 +101,18 @@ def points_in_box(points: np.ndarray, box: np.ndarray, scale: float = 1.0, margi
     return np.all(np.abs(local) <= half_lwh, axis=-1)
 
 
+def in_square(points: np.ndarray, centre_xy: np.ndarray, half_side: float) -> np.ndarray:
+    """(N, C) points -> indices (ascending) of those with |x - cx| <= half_side and |y - cy| <= half_side.
+
+    Compared in the points' own dtype. The x test runs on every point, the y test only on the strip
+    it keeps: several times faster on a whole sweep than testing both columns of every point.
+    """
+    dtype = points.dtype.type
+    half, cx, cy = dtype(half_side), dtype(centre_xy[0]), dtype(centre_xy[1])
+    strip = np.flatnonzero(np.abs(points[:, 0] - cx) <= half)
+    return strip[np.abs(points[strip, 1] - cy) <= half]
+
+
 def points_in_boxes(
     points: np.ndarray, boxes: np.ndarray, scale: float = 1.0, margin: float = 0.0
 ) -> np.ndarray:

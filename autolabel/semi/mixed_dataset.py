@@ -193,8 +193,18 @@ class MixedPairDataset(torch.utils.data.Dataset):
         if source is None:
             return None
         frames = labelled.sequence.frames
-        dest = BoxedPair(frames[spec.prev_frame].points, frames[spec.cur_frame].points, box_1, box_2)
-        pasted = delete_cut_paste_pair(dest, self.sources.load(source), self.motion.gamma, self.motion.anchor)
+        whole = self.sources.load(source)
+        # Delete-cut-paste on the few thousand points the pair can keep rather than on whole sweeps:
+        # the source's objects, and the destination around its box grown to the pasted size as far
+        # as PairDataset crops (the same pair, several times faster).
+        src = BoxedPair(crop_to_reach(whole.points_1, whole.box_1, 0.0),
+                        crop_to_reach(whole.points_2, whole.box_2, 0.0), whole.box_1, whole.box_2)  # fmt: skip
+        reach = np.array(box_1, dtype=np.float64)
+        reach[3:5] = np.maximum.reduce([box_1[3:5], box_2[3:5], src.box_1[3:5], src.box_2[3:5]])
+        margin = part.pre_crop_margin(box_1, box_2)
+        dest = BoxedPair(crop_to_reach(frames[spec.prev_frame].points, reach, margin),
+                         crop_to_reach(frames[spec.cur_frame].points, reach, margin), box_1, box_2)  # fmt: skip
+        pasted = delete_cut_paste_pair(dest, src, self.motion.gamma, self.motion.anchor)
         if _count_in_box(pasted.points_1, pasted.box_1) < part.min_ref_points:
             return None
         flippable = _count_in_box(pasted.points_2, pasted.box_2) >= part.min_ref_points

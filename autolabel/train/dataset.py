@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from autolabel.data.types import LabelledSequence
+from autolabel.geometry import in_square
 from autolabel.model.inputs import ModelInputs, TrainingTargets
 from autolabel.search_region import SearchRegionConfig, build_model_inputs
 from autolabel.train.augment import AugmentConfig, AugmentedPair, augment_pair
@@ -73,6 +74,15 @@ class PairDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.specs)
 
+    def pre_crop_margin(self, gt_prev: np.ndarray, gt_cur: np.ndarray) -> float:
+        """Metres around ``gt_prev`` (``crop_to_reach``) that hold every point the augmented pair of
+        these (7,) boxes can keep: the search margin, the box's motion and AUGMENT_SLACK_M (the most
+        augmentation moves a box), plus the ego-motion shift of sweep t when that is on."""
+        margin = self.search.margin + float(np.linalg.norm(gt_cur[:2] - gt_prev[:2])) + AUGMENT_SLACK_M
+        if self.augment is not None and self.augment.ego_probability > 0:
+            margin += float(np.hypot(self.augment.ego_shift_m, self.augment.ego_lateral_shift_m))
+        return margin
+
     def __getitem__(self, index: int) -> RawPair:
         spec = self.specs[index]
         labelled = self.sequences[spec.sequence_index]
@@ -80,12 +90,9 @@ class PairDataset(torch.utils.data.Dataset):
         gt_prev, gt_cur = track.box_at(spec.prev_frame), track.box_at(spec.cur_frame)
         if gt_prev is None or gt_cur is None:
             raise KeyError(f"{spec.pair_id}: the track has no box in one of the frames")
-        # Augmentation moves the boxes by well under AUGMENT_SLACK_M; cropping both sweeps around the
-        # two ground-truth boxes first lets it work on a few thousand points instead of a whole sweep.
-        pre_margin = self.search.margin + float(np.linalg.norm(gt_cur[:2] - gt_prev[:2])) + AUGMENT_SLACK_M
-        if self.augment is not None and self.augment.ego_probability > 0:
-            # The ego-motion augmentation shifts all of sweep t: crop wider by its reach.
-            pre_margin += float(np.hypot(self.augment.ego_shift_m, self.augment.ego_lateral_shift_m))
+        # Cropping both sweeps around the two ground-truth boxes first lets the augmentation work on
+        # a few thousand points instead of a whole sweep.
+        pre_margin = self.pre_crop_margin(gt_prev, gt_cur)
         prev_points = crop_to_reach(labelled.sequence.frames[spec.prev_frame].points, gt_prev, pre_margin)
         cur_points = crop_to_reach(labelled.sequence.frames[spec.cur_frame].points, gt_prev, pre_margin)
         rng = np.random.default_rng([self.seed, self.epoch, index])
@@ -121,8 +128,7 @@ def crop_to_reach(points: np.ndarray, box: np.ndarray, margin: float) -> np.ndar
     A superset of the search region, so build_model_inputs gives the same result on the crop.
     """
     reach = float(np.hypot(box[3] / 2 + margin, box[4] / 2 + margin)) + 1e-2
-    near = np.all(np.abs(points[:, :2] - np.asarray(box[:2], dtype=np.float32)) <= reach, axis=1)
-    return np.ascontiguousarray(points[near, :3], dtype=np.float32)
+    return np.ascontiguousarray(points[in_square(points, box[:2], reach), :3], dtype=np.float32)
 
 
 def collate_pairs(

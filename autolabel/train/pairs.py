@@ -21,7 +21,7 @@ import numpy as np
 
 from autolabel.data.types import LabelledSequence, Track
 from autolabel.errors import ConfigError
-from autolabel.geometry import points_in_box
+from autolabel.geometry import in_square, points_in_box
 
 
 @dataclass(frozen=True)
@@ -151,5 +151,4 @@ def _box_point_counts(
 def _count_in_box(xyz: np.ndarray, box: np.ndarray) -> int:
     # A square prefilter around the centre keeps the exact test off most of the sweep.
     reach = float(np.hypot(box[3], box[4])) / 2 + 1e-3
-    near = np.all(np.abs(xyz[:, :2] - box[:2].astype(np.float32)) <= reach, axis=1)
-    return int(points_in_box(xyz[near], box).sum())
+    return int(points_in_box(xyz[in_square(xyz, box[:2], reach)], box).sum())

@@ -19,6 +19,7 @@ from autolabel.geometry import (
     box_to_world,
     center_distance,
     compose_rtm,
+    in_square,
     invert_rtm,
     iou_3d,
     iou_bev,
@@ -117,6 +118,16 @@ def test_world_to_box_hand_computed() -> None:
     np.testing.assert_allclose(
         world_to_box(points, box), [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 1.0, 1.0]], atol=1e-12
     )
+
+
+@given(arrays(np.float64, (40, 4), elements=coordinate), boxes, st.floats(0.0, 30.0),
+       st.sampled_from([np.float32, np.float64]))  # fmt: skip
+def test_in_square_finds_exactly_the_points_of_the_square(points, box, half_side, dtype) -> None:
+    points = points.astype(dtype)
+    found = in_square(points, box[:2], half_side)
+    half, centre = dtype(half_side), box[:2].astype(dtype)
+    expected = np.flatnonzero(np.all(np.abs(points[:, :2] - centre) <= half, axis=1))
+    np.testing.assert_array_equal(found, expected)  # ascending: the sweep's order
 
 
 @given(point_sets, boxes)

@@ -108,6 +108,22 @@ def test_delete_cut_paste_aligns_points_with_the_pseudo_boxes_and_keeps_their_mo
         assert after.weight == LAMBDA
 
 
+def test_delete_cut_paste_on_cropped_sweeps_equals_it_on_whole_sweeps(scenes, monkeypatch) -> None:
+    # The dataset crops the destination and source sweeps before delete-cut-paste (for speed): the
+    # augmented pairs must be exactly those of the same operation on whole sweeps.
+    dataset = _dataset(scenes, probability=1.0, augment=AugmentConfig(), candidates=4)
+    pseudo = range(dataset.n_labelled, len(dataset))
+    cropped = [dataset[i] for i in pseudo]
+    whole_sweep = lambda points, box, margin: np.ascontiguousarray(points[:, :3], dtype=np.float32)  # noqa: E731
+    monkeypatch.setattr("autolabel.semi.mixed_dataset.crop_to_reach", whole_sweep)
+    whole = [dataset[i] for i in pseudo]
+    assert sum(s.augmented for s in cropped) > 20
+    for a, b in zip(cropped, whole, strict=True):
+        assert a.augmented == b.augmented
+        for field in ("prev_points", "cur_points", "ref_box", "gt_prev", "gt_cur"):
+            np.testing.assert_array_equal(getattr(a.pair, field), getattr(b.pair, field))
+
+
 def test_matched_sources_paste_the_labelled_car_the_sensor_sees_most_alike(scenes) -> None:
     labelled, pseudo = scenes
     cars = [t for t in labelled.tracks if t.category == "Car"]

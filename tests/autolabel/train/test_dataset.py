@@ -6,6 +6,8 @@ from dataclasses import replace
 
 import numpy as np
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from autolabel import geometry
 from autolabel.search_region import SearchRegionConfig
@@ -43,6 +45,24 @@ def test_crop_keeps_every_search_region_point() -> None:
     region = sweep[geometry.points_in_box(sweep[:, :3], box, margin=2.0), :3]
     assert len(region) > 100
     assert {tuple(p) for p in region} <= {tuple(p) for p in cropped}
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    centre=st.tuples(st.floats(-60, 60), st.floats(-60, 60)),
+    size=st.tuples(st.floats(0.3, 12.0), st.floats(0.3, 4.0)),
+    margin=st.floats(0.0, 6.0),
+)
+def test_crop_is_exactly_the_square_in_sweep_order(seed, centre, size, margin) -> None:
+    rng = np.random.default_rng(seed)
+    sweep = rng.uniform(-70, 70, size=(5000, 4)).astype(np.float32)
+    box = np.array([centre[0], centre[1], 0.0, size[1], size[0], 1.5, rng.uniform(-np.pi, np.pi)])
+    reach = np.float32(np.hypot(box[3] / 2 + margin, box[4] / 2 + margin) + 1e-2)
+    inside = (np.abs(sweep[:, 0] - np.float32(box[0])) <= reach) & (np.abs(sweep[:, 1] - np.float32(box[1])) <= reach)
+    cropped = crop_to_reach(sweep, box, margin)
+    np.testing.assert_array_equal(cropped, sweep[inside, :3])  # the same points, in the sweep's order
+    assert cropped.dtype == np.float32 and cropped.flags.c_contiguous
 
 
 def test_collated_batch_matches_the_ground_truth() -> None:
