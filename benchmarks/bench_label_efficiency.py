@@ -176,13 +176,17 @@ def method_config(base: SemimConfig, method: str, seed: int, tuned_weight: float
     return config
 
 
-def pseudo_labels_for(stage: Stage, rest: list[LabelledSequence], config: SemimConfig) -> list[LabelledSequence]:
-    """The seed's pre-trained model's pseudo labels of ``rest`` by the stage's labeller (cached per labeller)."""
-    cache = stage.folder / f"pseudo-{config.pseudo_labeller}.pkl"
+def pseudo_labels_for(
+    stage: Stage, rest: list[LabelledSequence], config: SemimConfig, model: Path | None = None, tag: str = ""
+) -> list[LabelledSequence]:
+    """The pseudo labels of ``rest`` by the stage's labeller with ``model`` (default: the seed's
+    pre-trained model), cached in the stage's folder as pseudo-LABELLER{tag}.pkl."""
+    model = model or stage.folder / "supervised.pt"
+    cache = stage.folder / f"pseudo-{config.pseudo_labeller}{tag}.pkl"
     if cache.is_file():
         tracks: list[tuple[Track, ...]] = pickle.loads(cache.read_bytes())
         return [LabelledSequence(s.sequence, t) for s, t in zip(rest, tracks, strict=True)]
-    pseudo = pseudo_label(stage.folder / "supervised.pt", [first_boxes_of(s) for s in rest], config, progress=False)
+    pseudo = pseudo_label(model, [first_boxes_of(s) for s in rest], config, progress=False)
     write_pickle(cache, [p.tracks for p in pseudo])
     return pseudo
 
@@ -207,7 +211,11 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
                          probability=mixed.motion_augment.probability if parts["dcp"] else 0.0)  # fmt: skip
         mixed = replace(mixed, cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0, motion_augment=motion)
         mixed_train(labelled, pseudo, mixed, stage.checkpoint, stage.folder / "supervised.pt", progress=False)
-    minutes = (time.perf_counter() - begun) / 60
+    finish_stage(stage, test_set, (time.perf_counter() - begun) / 60, steps)
+
+
+def finish_stage(stage: Stage, test_set: list[LabelledSequence], minutes: float, steps: int) -> None:
+    """Test the stage's checkpoint on every test Car, write its report, mark it done and say so."""
     loaded = load_checkpoint(stage.checkpoint)
     report = evaluate(loaded.model, test_set, loaded.search_config, categories=(CATEGORY,))
     write_pickle(stage.marker(".report.pkl"), {"report": report, "minutes": minutes, "steps": steps})
@@ -316,9 +324,9 @@ def benchmark_data(args: argparse.Namespace) -> tuple[list[LabelledSequence], li
     return train_set, test_set, replace(base, categories=(CATEGORY,), train=replace(base.train, threads=args.threads))
 
 
-def work_through(stages: list[Stage], run: Callable[[Stage], None]) -> None:
-    """Run every stage not done yet, sharing them with other processes through the claims; returns
-    when all are done (by this process or others)."""
+def work_through(stages: list[Stage], run: Callable[[Stage], None], ready: Callable[[Stage], bool] = ready) -> None:
+    """Run every stage not done yet, once ``ready`` says its inputs are, sharing them with other
+    processes through the claims; returns when all are done (by this process or others)."""
     release_stale_claims(stages)
     while True:
         pending = [s for s in stages if not s.marker(".done").is_file()]

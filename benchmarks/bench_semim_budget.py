@@ -14,9 +14,15 @@ queue, so several processes split them):
     .venv/bin/python benchmarks/bench_semim_budget.py --threads 1 --seeds 0 &
     .venv/bin/python benchmarks/bench_semim_budget.py --threads 1 --seeds 0
 
+``--relabel`` adds a third row at each budget B: SEMIM in two rounds, the second relabelling. Round
+1 is the tuned SEMIM stage of budget B / 2; its model labels the unlabelled sequences again (the
+offline labeller) and is fine-tuned (``mixed_init="parent"``) on those labels for the other B / 2
+steps. So its pseudo labels improve with the budget, where the one-round row keeps the 480-step
+model's. The table gives the quality of both rounds' pseudo labels against the hidden truth.
+
 It writes ``benchmarks/results/semim_budget.json`` (one row per method, budget and seed, the
-label-efficiency results' fields), the table ``semim_budget.md`` and the plot ``semim_budget.png``
-beside it.
+label-efficiency results' fields; rows of an earlier run that this one did not train are kept),
+the table ``semim_budget.md`` and the plot ``semim_budget.png`` beside it.
 """
 
 from __future__ import annotations
@@ -26,19 +32,40 @@ import math
 import os
 import pickle
 import statistics
+import time
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
-from bench_label_efficiency import Stage, argument_parser, benchmark_data, run_stage, work_through  # noqa: E402
-from label_efficiency_table import ResultRow, write_results  # noqa: E402
+from bench_label_efficiency import (  # noqa: E402
+    Stage,
+    argument_parser,
+    benchmark_data,
+    finish_stage,
+    labelled_count,
+    method_config,
+    pseudo_labels_for,
+    ready,
+    run_stage,
+    stage_config,
+    work_through,
+)
+from label_efficiency_table import ResultRow, read_results, write_results  # noqa: E402
 
+from autolabel.data.types import LabelledSequence  # noqa: E402
 from autolabel.semi.config import SemimConfig  # noqa: E402
+from autolabel.semi.pipeline import mixed_train  # noqa: E402
+from autolabel.semi.pseudo_quality import pseudo_label_quality, score_pseudo_boxes  # noqa: E402
 
 METHODS = ("control", "semim")
 """The two rows compared: supervised for the mixed stage's steps, and SEMIM as tuned."""
+RELABELLED = "semim_relabelled"
+"""SEMIM in two rounds of half the budget each, the second on pseudo labels of the first's model."""
+RELABEL_TAG = "-round-2"
+"""The relabelled pseudo labels' cache: pseudo-offline-round-2.pkl in the stage's folder."""
 PRETRAINING = ("supervised.pt", "supervised.done", "pseudo-offline.pkl", "pseudo-forward.pkl")
 """What a budget's stages share with the label-efficiency table's stage of the same seed and ratio."""
 
@@ -48,10 +75,59 @@ def budget_stages(args: argparse.Namespace, base: SemimConfig) -> dict[Stage, in
     each of ``--budgets`` (budget by budget, each with every seed, the longer SEMIM run first)."""
     default = round(args.steps / (base.labelled_fraction or 1.0))  # as bench_label_efficiency.run_stage
     stages = {Stage(m, args.ratio, seed, args.out): default for seed in args.seeds for m in METHODS}
+    methods = (*reversed(METHODS), *((RELABELLED,) if args.relabel else ()))
     for budget in args.budgets:
         root = args.out / f"budget-{budget}"
-        stages |= {Stage(m, args.ratio, seed, root): budget for seed in args.seeds for m in reversed(METHODS)}
+        stages |= {Stage(m, args.ratio, seed, root): budget for seed in args.seeds for m in methods}
     return stages
+
+
+def first_round(stage: Stage, budget: int, default: int, table_root: Path) -> Stage:
+    """The relabelled stage's round 1: the one-round SEMIM stage of half its budget."""
+    half = budget // 2
+    return Stage("semim", stage.ratio, stage.seed, table_root if half == default else table_root / f"budget-{half}")
+
+
+def run_relabelled(
+    stage: Stage,
+    parent: Stage,
+    budget: int,
+    args: argparse.Namespace,
+    train_set: list[LabelledSequence],
+    test_set: list[LabelledSequence],
+    base: SemimConfig,
+) -> None:
+    """Round 2: the round-1 model's pseudo labels, then that model fine-tuned on them for budget / 2 steps."""
+    n_labelled = labelled_count(stage.ratio, len(train_set))
+    labelled, rest = train_set[:n_labelled], train_set[n_labelled:]
+    config = replace(method_config(base, "semim", stage.seed, args.tuned_weight), mixed_init="parent")
+    begun = time.perf_counter()
+    pseudo = pseudo_labels_for(stage, rest, config, model=parent.checkpoint, tag=RELABEL_TAG)
+    mixed, steps = stage_config(config, labelled, budget - budget // 2, args.max_steps_per_epoch)
+    mixed_train(labelled, pseudo, mixed, stage.checkpoint, parent.checkpoint, progress=False)
+    finish_stage(stage, test_set, (time.perf_counter() - begun) / 60, steps)
+
+
+def pseudo_quality_lines(
+    stages: dict[Stage, int], train_set: list[LabelledSequence], ratio: float, pretrain_steps: int
+) -> list[str]:
+    """The quality of each round's pseudo labels (mean IoU with the hidden truth), per relabelled stage."""
+    rest = train_set[labelled_count(ratio, len(train_set)) :]
+    lines = []
+    for stage, budget in stages.items():
+        if stage.method != RELABELLED:
+            continue
+        rounds = ((f"round 1 (the {pretrain_steps}-step model)", ""), ("round 2 (the round-1 model)", RELABEL_TAG))
+        for name, tag in rounds:
+            cache = stage.folder / f"pseudo-offline{tag}.pkl"
+            if cache.is_file():
+                tracks = pickle.loads(cache.read_bytes())
+                pseudo = [LabelledSequence(s.sequence, t) for s, t in zip(rest, tracks, strict=True)]
+                q = pseudo_label_quality(score_pseudo_boxes(rest, pseudo))
+                lines.append(f"- budget {budget:,}, seed {stage.seed}, pseudo labels of {name}: mean IoU "
+                             f"{q['mean_iou']:.3f}, {q['share_good'] * 100:.1f} % above 0.5, "
+                             f"Spearman {q['spearman']:.2f}")  # fmt: skip
+    return lines
 
 
 def link_pretraining(stage: Stage, table_root: Path) -> None:
@@ -77,13 +153,20 @@ def result_rows(stages: dict[Stage, int]) -> list[ResultRow]:
     return rows
 
 
-def gaps_by_budget(rows: list[ResultRow]) -> dict[int, list[float]]:
-    """Budget -> SEMIM's Success minus the control's, seed by seed (seeds with both rows)."""
+def merged_rows(earlier: list[ResultRow], rows: list[ResultRow]) -> list[ResultRow]:
+    """``earlier`` rows (a results file) with this run's rows in place of those of the same stage."""
+    key = lambda r: (r.method, r.labelled_fraction, r.seed, r.steps)  # noqa: E731
+    mine = {key(r) for r in rows}
+    return [r for r in earlier if key(r) not in mine] + rows
+
+
+def gaps_by_budget(rows: list[ResultRow], method: str = "semim") -> dict[int, list[float]]:
+    """Budget -> ``method``'s Success minus the control's, seed by seed (seeds with both rows)."""
     score = {(r.method, r.steps, r.seed): r.success for r in rows}
     gaps: dict[int, list[float]] = {}
-    for method, budget, seed in sorted(score):
-        if method == "semim" and ("control", budget, seed) in score:
-            gaps.setdefault(budget, []).append(score[method, budget, seed] - score["control", budget, seed])
+    for name, budget, seed in sorted(score):
+        if name == method and ("control", budget, seed) in score:
+            gaps.setdefault(budget, []).append(score[name, budget, seed] - score["control", budget, seed])
     return gaps
 
 
@@ -104,37 +187,48 @@ def crossing(gaps: dict[int, list[float]]) -> str:
     return text + ")"
 
 
+ROW_LABELS = {"control": "control", "semim": "SEMIM, tuned", RELABELLED: "SEMIM, relabelled"}
+
+
 def format_budget_table(rows: list[ResultRow]) -> str:
-    score = {(r.method, r.steps, r.seed): (r.success, r.precision) for r in rows}
-    gaps = gaps_by_budget(rows)
-    lines = ["| budget (steps) | seeds | control, Success per seed | SEMIM, tuned | SEMIM − control | mean ± SE |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+    """Success per seed of each row at each budget, then each SEMIM row's gap to the control."""
+    score = {(r.method, r.steps, r.seed): r.success for r in rows}
+    methods = [m for m in ROW_LABELS if any(r.method == m for r in rows)]
+    semims = [m for m in methods if m != "control"]
+    header = ["budget (steps)", "seeds", *(f"{ROW_LABELS[m]}, Success per seed" for m in methods),
+              *(f"{ROW_LABELS[m]} − control (mean ± SE)" for m in semims)]  # fmt: skip
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for budget in sorted({r.steps for r in rows}):
         seeds = sorted({s for m, b, s in score if b == budget})
-        cells = []
-        for method in METHODS:
-            values = [score[method, budget, s] for s in seeds if (method, budget, s) in score]
-            cells.append(" / ".join(f"{s:.1f}" for s, _ in values) or "–")
-        gap = gaps.get(budget, [])
-        spread = f" ± {statistics.stdev(gap) / math.sqrt(len(gap)):.1f}" if len(gap) > 1 else ""
-        mean = f"{statistics.fmean(gap):+.1f}{spread}" if gap else "–"
-        lines.append(f"| {budget:,} | {', '.join(map(str, seeds))} | {cells[0]} | {cells[1]} | "
-                     f"{' / '.join(f'{g:+.1f}' for g in gap) or '–'} | {mean} |")  # fmt: skip
-    return "\n".join(lines) + f"\n\n{crossing(gaps)}."
+        cells = [" / ".join(f"{score[m, budget, s]:.1f}" for s in seeds if (m, budget, s) in score) or "–"
+                 for m in methods]  # fmt: skip
+        for method in semims:
+            gap = gaps_by_budget(rows, method).get(budget, [])
+            spread = f" ± {statistics.stdev(gap) / math.sqrt(len(gap)):.1f}" if len(gap) > 1 else ""
+            per_seed = " / ".join(f"{g:+.1f}" for g in gap)
+            cells.append(f"{per_seed} ({statistics.fmean(gap):+.1f}{spread})" if gap else "–")
+        lines.append(f"| {budget:,} | {', '.join(map(str, seeds))} | " + " | ".join(cells) + " |")
+    notes = [f"{ROW_LABELS[m]}: {crossing(gaps_by_budget(rows, m))}." for m in semims]
+    return "\n".join(lines) + "\n\n" + "\n".join(notes)
 
 
 def plot(rows: list[ResultRow], path: Path) -> None:
     figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
-    for method, label in (("control", "control (supervised)"), ("semim", "SEMIM, tuned")):
+    for method, label in ROW_LABELS.items():
         mine = sorted((r.steps, r.success) for r in rows if r.method == method)
-        left.scatter([s for s, _ in mine], [v for _, v in mine], alpha=0.5)
+        if not mine:
+            continue
+        dots = left.scatter([s for s, _ in mine], [v for _, v in mine], alpha=0.5)
         means = {b: statistics.fmean(v for s, v in mine if s == b) for b, _ in mine}
-        left.plot(list(means), list(means.values()), marker="o", label=label)
-    gaps = gaps_by_budget(rows)
-    right.plot(sorted(gaps), [statistics.fmean(gaps[b]) for b in sorted(gaps)], marker="o", color="black")
-    for budget, values in gaps.items():
-        right.scatter([budget] * len(values), values, color="grey", alpha=0.6)
+        left.plot(list(means), list(means.values()), marker="o", label=label, color=dots.get_facecolor()[0])
+        gaps = gaps_by_budget(rows, method)
+        if method != "control" and gaps:
+            right.plot(sorted(gaps), [statistics.fmean(gaps[b]) for b in sorted(gaps)], marker="o", label=label,
+                       color=dots.get_facecolor()[0])  # fmt: skip
+            for budget, values in gaps.items():
+                right.scatter([budget] * len(values), values, color="grey", alpha=0.6)
     right.axhline(0, color="red", linestyle=":")
+    right.legend(fontsize=8)
     budgets = sorted({r.steps for r in rows})
     for axis, label in ((left, "OPE Success, test Cars"), (right, "SEMIM − control (Success)")):
         axis.set_xscale("log", base=2)
@@ -153,23 +247,37 @@ def main() -> None:
     parser = argument_parser(__doc__)
     parser.add_argument("--ratio", type=float, default=0.05, help="the label ratio of the curve")
     parser.add_argument("--budgets", type=int, nargs="+", default=[1920, 3840], help="steps of the mixed stage")
+    parser.add_argument("--relabel", action="store_true", help="add the two-round row (SEMIM relabelled)")
     parser.set_defaults(results=Path("benchmarks/results/semim_budget.json"))
     args = parser.parse_args()
     train_set, test_set, base = benchmark_data(args)
     stages = budget_stages(args, base)
+    default = round(args.steps / (base.labelled_fraction or 1.0))
     if not args.report_only:
         budgets = [stage for stage in stages if stage.root != args.out]  # the table's stages are its own work
         for stage in budgets:
             link_pretraining(stage, args.out)
 
         def run(stage: Stage) -> None:
+            if stage.method == RELABELLED:
+                parent = first_round(stage, stages[stage], default, args.out)
+                run_relabelled(stage, parent, stages[stage], args, train_set, test_set, base)
+                return
             at_budget = argparse.Namespace(**{**vars(args), "mixed_steps": stages[stage]})
             run_stage(stage, at_budget, train_set, test_set, base)
 
-        work_through(budgets, run)
-    rows = result_rows(stages)
+        def inputs_ready(stage: Stage) -> bool:  # round 2 waits for its round 1
+            first = first_round(stage, stages[stage], default, args.out)
+            return ready(stage) and (stage.method != RELABELLED or first.marker(".done").is_file())
+
+        work_through(budgets, run, inputs_ready)
+    earlier = read_results(args.results) if args.results.is_file() else []
+    rows = merged_rows(earlier, result_rows(stages))
     write_results(rows, args.results)
     text = format_budget_table(rows)
+    quality = pseudo_quality_lines(stages, train_set, args.ratio, args.steps)
+    if quality:
+        text += "\n\nPseudo labels against the unlabelled sequences' hidden truth:\n" + "\n".join(quality)
     args.results.with_suffix(".md").write_text(text + "\n")
     plot(rows, args.results.with_suffix(".png"))
     print(text)
