@@ -20,9 +20,10 @@ offline labeller) and is fine-tuned (``mixed_init="parent"``) on those labels fo
 steps. So its pseudo labels improve with the budget, where the one-round row keeps the 480-step
 model's. The table gives the quality of both rounds' pseudo labels against the hidden truth.
 
-It writes ``benchmarks/results/semim_budget.json`` (one row per method, budget and seed, the
-label-efficiency results' fields; rows of an earlier run that this one did not train are kept),
-the table ``semim_budget.md`` and the plot ``semim_budget.png`` beside it.
+It writes ``--results`` (default ``benchmarks/results/semim_budget.json``: one row per method,
+budget and seed, the label-efficiency results' fields, of the stages done under ``--out``), the
+table (.md) and the plot (.png) beside it. Runs on machines of other numerics (bf16 autocast where
+the CPU has native bf16, float32 elsewhere) belong in separate --out folders and results files.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ from bench_label_efficiency import (  # noqa: E402
     stage_config,
     work_through,
 )
-from label_efficiency_table import ResultRow, read_results, write_results  # noqa: E402
+from label_efficiency_table import ResultRow, write_results  # noqa: E402
 
 from autolabel.data.types import LabelledSequence  # noqa: E402
 from autolabel.semi.config import SemimConfig  # noqa: E402
@@ -151,13 +152,6 @@ def result_rows(stages: dict[Stage, int]) -> list[ResultRow]:
             rows.append(ResultRow(stage.method, stage.ratio, stage.seed, budget, report.mean.success,
                                   report.mean.precision))  # fmt: skip
     return rows
-
-
-def merged_rows(earlier: list[ResultRow], rows: list[ResultRow]) -> list[ResultRow]:
-    """``earlier`` rows (a results file) with this run's rows in place of those of the same stage."""
-    key = lambda r: (r.method, r.labelled_fraction, r.seed, r.steps)  # noqa: E731
-    mine = {key(r) for r in rows}
-    return [r for r in earlier if key(r) not in mine] + rows
 
 
 def gaps_by_budget(rows: list[ResultRow], method: str = "semim") -> dict[int, list[float]]:
@@ -271,8 +265,7 @@ def main() -> None:
             return ready(stage) and (stage.method != RELABELLED or first.marker(".done").is_file())
 
         work_through(budgets, run, inputs_ready)
-    earlier = read_results(args.results) if args.results.is_file() else []
-    rows = merged_rows(earlier, result_rows(stages))
+    rows = result_rows(stages)
     write_results(rows, args.results)
     text = format_budget_table(rows)
     quality = pseudo_quality_lines(stages, train_set, args.ratio, args.steps)
