@@ -17,8 +17,9 @@ queue, so several processes split them):
 ``--relabel`` adds a third row at each budget B: SEMIM in two rounds, the second relabelling. Round
 1 is the tuned SEMIM stage of budget B / 2; its model labels the unlabelled sequences again (the
 offline labeller) and is fine-tuned (``mixed_init="parent"``) on those labels for the other B / 2
-steps. So its pseudo labels improve with the budget, where the one-round row keeps the 480-step
-model's. The table gives the quality of both rounds' pseudo labels against the hidden truth.
+steps. So its pseudo labels come from a model trained for half the budget, where the one-round row
+keeps the pre-trained model's. The table gives both rounds' pseudo-label quality against the hidden
+truth.
 
 It writes ``--results`` (default ``benchmarks/results/semim_budget.json``: one row per method,
 budget and seed, the label-efficiency results' fields, of the stages done under ``--out``), the
