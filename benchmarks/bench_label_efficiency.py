@@ -59,13 +59,15 @@ CATEGORY = "Car"
 MATCHED_SOURCES = 32
 """Source draws of the matched delete-cut-paste variant (MotionAugmentConfig.source_candidates)."""
 ABLATION = {
-    "pseudo labels only": {"cycle": False, "dcp": False, "sources": 1},
-    "+ cycle loss": {"cycle": True, "dcp": False, "sources": 1},
-    "+ delete-cut-paste": {"cycle": False, "dcp": True, "sources": 1},
-    "both with matched sources": {"cycle": True, "dcp": True, "sources": MATCHED_SOURCES},
+    "pseudo labels only": {"cycle": False, "dcp": False, "sources": 1, "init": "scratch"},
+    "+ cycle loss": {"cycle": True, "dcp": False, "sources": 1, "init": "scratch"},
+    "+ delete-cut-paste": {"cycle": False, "dcp": True, "sources": 1, "init": "scratch"},
+    "both with matched sources": {"cycle": True, "dcp": True, "sources": MATCHED_SOURCES, "init": "scratch"},
+    "both fine-tuning the pre-trained model": {"cycle": True, "dcp": True, "sources": 1, "init": "parent"},
 }
-"""The tuned mixed stage without some of its parts (with both it is the ``semim`` row), and with
-delete-cut-paste pasting the best-seen of MATCHED_SOURCES source objects instead of a random one."""
+"""The tuned mixed stage without some of its parts (with both it is the ``semim`` row), with
+delete-cut-paste pasting the best-seen of MATCHED_SOURCES source objects instead of a random one,
+and fine-tuning the pre-trained model (``mixed_init="parent"``) instead of training a new one."""
 
 
 @dataclass(frozen=True)
@@ -206,10 +208,11 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
         pseudo = pseudo_labels_for(stage, rest, stage_config(config, labelled, args.steps, args.max_steps_per_epoch)[0])
         # The mixed stage's epochs cover its labelled pairs as often as pre-training did.
         mixed, steps = stage_config(config, labelled, mixed_steps, args.max_steps_per_epoch)
-        parts = ABLATION.get(stage.variant, {"cycle": True, "dcp": True, "sources": 1})
+        parts = ABLATION.get(stage.variant, {"cycle": True, "dcp": True, "sources": 1, "init": mixed.mixed_init})
         motion = replace(mixed.motion_augment, source_candidates=parts["sources"],
                          probability=mixed.motion_augment.probability if parts["dcp"] else 0.0)  # fmt: skip
-        mixed = replace(mixed, cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0, motion_augment=motion)
+        mixed = replace(mixed, cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0, motion_augment=motion,
+                        mixed_init=parts["init"])  # fmt: skip
         mixed_train(labelled, pseudo, mixed, stage.checkpoint, stage.folder / "supervised.pt", progress=False)
     finish_stage(stage, test_set, (time.perf_counter() - begun) / 60, steps)
 
