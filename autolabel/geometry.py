@@ -113,6 +113,13 @@ def in_square(points: np.ndarray, centre_xy: np.ndarray, half_side: float) -> np
     return strip[np.abs(points[strip, 1] - cy) <= half]
 
 
+def count_in_box(points: np.ndarray, box: np.ndarray) -> int:
+    """How many of (N, C) ``points`` (x, y, z first) lie inside (7,) ``box``; a square around the box
+    (``in_square``) keeps the exact test off most of a sweep."""
+    near = points[in_square(points, box[:2], float(np.hypot(box[3], box[4])) / 2 + 1e-3), :3]
+    return int(points_in_box(near, np.asarray(box, np.float64)).sum())
+
+
 def points_in_boxes(
     points: np.ndarray, boxes: np.ndarray, scale: float = 1.0, margin: float = 0.0
 ) -> np.ndarray:

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from autolabel.data.types import LabelledSequence
-from autolabel.geometry import points_in_box
+from autolabel.geometry import count_in_box
 from autolabel.model.inputs import ModelInputs, TrainingTargets
 from autolabel.search_region import SearchRegionConfig
 from autolabel.semi.delete_cut_paste import BoxedPair, MotionAugmentConfig, delete_cut_paste_pair
@@ -86,11 +86,6 @@ class MixedSample:
 
 def _stream_seed(seed: int, stream: int) -> int:
     return int(np.random.SeedSequence([seed, stream]).generate_state(1)[0])
-
-
-def _count_in_box(points: np.ndarray, box: np.ndarray) -> int:
-    """Points of (N, C) ``points`` inside (7,) ``box``; a square crop keeps the exact test small."""
-    return int(points_in_box(crop_to_reach(points, box, 0.0), box).sum())
 
 
 class MixedPairDataset(torch.utils.data.Dataset):
@@ -205,9 +200,9 @@ class MixedPairDataset(torch.utils.data.Dataset):
         dest = BoxedPair(crop_to_reach(frames[spec.prev_frame].points, reach, margin),
                          crop_to_reach(frames[spec.cur_frame].points, reach, margin), box_1, box_2)  # fmt: skip
         pasted = delete_cut_paste_pair(dest, src, self.motion.gamma, self.motion.anchor)
-        if _count_in_box(pasted.points_1, pasted.box_1) < part.min_ref_points:
+        if count_in_box(pasted.points_1, pasted.box_1) < part.min_ref_points:
             return None
-        flippable = _count_in_box(pasted.points_2, pasted.box_2) >= part.min_ref_points
+        flippable = count_in_box(pasted.points_2, pasted.box_2) >= part.min_ref_points
         # From here on as PairDataset.__getitem__, with the same generator it would use.
         rng = np.random.default_rng([part.seed, part.epoch, local])
         if part.augment is None:

@@ -21,7 +21,7 @@ import numpy as np
 
 from autolabel.data.types import LabelledSequence, Track
 from autolabel.errors import ConfigError
-from autolabel.geometry import in_square, points_in_box
+from autolabel.geometry import count_in_box
 
 
 @dataclass(frozen=True)
@@ -144,11 +144,5 @@ def _box_point_counts(
         frame = labelled.sequence.frames[frame_number]
         xyz = frame.xyz
         for track_index, box in boxes_by_frame[frame_number].items():
-            counts[(track_index, frame_number)] = 0 if frame.missing else _count_in_box(xyz, box)
+            counts[(track_index, frame_number)] = 0 if frame.missing else count_in_box(xyz, box)
     return counts
-
-
-def _count_in_box(xyz: np.ndarray, box: np.ndarray) -> int:
-    # A square prefilter around the centre keeps the exact test off most of the sweep.
-    reach = float(np.hypot(box[3], box[4])) / 2 + 1e-3
-    return int(points_in_box(xyz[in_square(xyz, box[:2], reach)], box).sum())

@@ -19,6 +19,7 @@ from autolabel.geometry import (
     box_to_world,
     center_distance,
     compose_rtm,
+    count_in_box,
     in_square,
     invert_rtm,
     iou_3d,
@@ -128,6 +129,13 @@ def test_in_square_finds_exactly_the_points_of_the_square(points, box, half_side
     half, centre = dtype(half_side), box[:2].astype(dtype)
     expected = np.flatnonzero(np.all(np.abs(points[:, :2] - centre) <= half, axis=1))
     np.testing.assert_array_equal(found, expected)  # ascending: the sweep's order
+
+
+@given(arrays(np.float64, (60, 4), elements=st.floats(-12.0, 12.0)), boxes.map(lambda b: b * [0.2, 0.2, 1, 1, 1, 1, 1]))
+def test_count_in_box_is_the_exact_count(points, box) -> None:
+    for dtype in (np.float32, np.float64):
+        cast = points.astype(dtype)
+        assert count_in_box(cast, box) == int(points_in_box(cast[:, :3], box).sum())
 
 
 @given(point_sets, boxes)
