@@ -1,19 +1,23 @@
 """Label efficiency and ablation of SEMIM on the simulated benchmark (the paper's 'KITTI Cars with
 different label ratios' table and its SEMIM ablation), `cpu` preset, over several training seeds.
 
-Training sequences and test sequences are simulated with different seeds (the data split is fixed;
+Training sequences and test sequences are simulated with different seeds (``--test-seed``: a test set
+that no choice of settings has seen; the data split is fixed;
 ``--seeds`` are training seeds: weights, pair order, augmentation). At each label ratio the first
 ceil(ratio * N) training sequences keep their labels and the others keep only each object's first
 box. Every model tracks every test Car from its first box (OPE Success / Precision).
 
 Rows (label_efficiency_table.METHODS), per ratio and seed:
 - ``supervised``: M²-Track* on the labelled sequences (= SEMIM's pre-training stage), ``--steps`` steps;
-- ``control``: the same for the mixed stage's number of steps (``--steps / labelled_fraction``, so
-  it sees its labelled pairs as often), the compute-matched control;
+- ``control``: the same for SEMIM's number of steps, the compute-matched control: the mixed
+  stage's steps (``--steps / labelled_fraction``, so it sees its labelled pairs as often), plus the
+  pre-training steps when the tuned SEMIM fine-tunes the pre-trained model (``--tuned-init
+  parent``: its model has been trained for both);
 - ``semim_paper``: SEMIM with the paper's pseudo labels and weights (the model's forward tracking,
   every pseudo pair weighing lambda = 0.1) on the cpu network;
 - ``semim``: SEMIM as tuned here (``semim_preset("cpu")``: the offline labeller's pseudo labels, each
-  pair weighed lambda x its confidence) with lambda = ``--tuned-weight``.
+  pair weighed lambda x its confidence) with lambda = ``--tuned-weight``, its mixed stage starting
+  from the pre-trained model (``--tuned-init parent``) or a new one (``scratch``, the paper's).
 At 100 % there is nothing unlabelled: that column has the supervised row only. The ablation at
 ``--ablation-ratio`` (0: none) trains the tuned mixed stage without the cycle loss and/or
 delete-cut-paste, for every seed.
@@ -58,16 +62,19 @@ from autolabel.train.pairs import build_pair_specs
 CATEGORY = "Car"
 MATCHED_SOURCES = 32
 """Source draws of the matched delete-cut-paste variant (MotionAugmentConfig.source_candidates)."""
+TUNED_PARTS = {"cycle": True, "dcp": True, "sources": 1, "init": None}
+"""The tuned mixed stage's parts (the ``semim`` row); ``init`` None: ``--tuned-init``."""
 ABLATION = {
-    "pseudo labels only": {"cycle": False, "dcp": False, "sources": 1, "init": "scratch"},
-    "+ cycle loss": {"cycle": True, "dcp": False, "sources": 1, "init": "scratch"},
-    "+ delete-cut-paste": {"cycle": False, "dcp": True, "sources": 1, "init": "scratch"},
-    "both with matched sources": {"cycle": True, "dcp": True, "sources": MATCHED_SOURCES, "init": "scratch"},
-    "both fine-tuning the pre-trained model": {"cycle": True, "dcp": True, "sources": 1, "init": "parent"},
+    "pseudo labels only": TUNED_PARTS | {"cycle": False, "dcp": False},
+    "+ cycle loss": TUNED_PARTS | {"dcp": False},
+    "+ delete-cut-paste": TUNED_PARTS | {"cycle": False},
+    "both with matched sources": TUNED_PARTS | {"sources": MATCHED_SOURCES},
+    "both fine-tuning the pre-trained model": TUNED_PARTS | {"init": "parent"},
+    "both training a new model": TUNED_PARTS | {"init": "scratch"},
 }
 """The tuned mixed stage without some of its parts (with both it is the ``semim`` row), with
 delete-cut-paste pasting the best-seen of MATCHED_SOURCES source objects instead of a random one,
-and fine-tuning the pre-trained model (``mixed_init="parent"``) instead of training a new one."""
+and with its weights starting from the pre-trained model (``mixed_init="parent"``) or a new one."""
 
 
 @dataclass(frozen=True)
@@ -168,14 +175,20 @@ def write_pickle(path: Path, value: object) -> None:
     temporary.replace(path)
 
 
-def method_config(base: SemimConfig, method: str, seed: int, tuned_weight: float) -> SemimConfig:
+def method_config(base: SemimConfig, method: str, seed: int, tuned_weight: float, tuned_init: str) -> SemimConfig:
     """The SEMIM settings of a row on the cpu network, with training seed ``seed``."""
     config = replace(base, train=replace(base.train, seed=seed))
     if method == "semim_paper":  # the paper's pseudo labels and weights (semim_preset("paper"))
         return replace(config, pseudo_labeller="forward", pseudo_weighting="uniform", unlabelled_weight=0.1)
     if method in ("semim", "ablation"):
-        return replace(config, unlabelled_weight=tuned_weight)
+        return replace(config, unlabelled_weight=tuned_weight, mixed_init=tuned_init)
     return config
+
+
+def control_steps(args: argparse.Namespace, mixed_steps: int) -> int:
+    """The control's steps: as many as the tuned SEMIM's model was trained for (its mixed stage, and
+    the pre-training too when the mixed stage fine-tunes the pre-trained model)."""
+    return mixed_steps + (args.steps if args.tuned_init == "parent" else 0)
 
 
 def pseudo_labels_for(
@@ -197,22 +210,22 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
               test_set: list[LabelledSequence], base: SemimConfig) -> None:  # fmt: skip
     n_labelled = labelled_count(stage.ratio, len(train_set))
     labelled, rest = train_set[:n_labelled], train_set[n_labelled:]
-    config = method_config(base, stage.method, stage.seed, args.tuned_weight)
+    config = method_config(base, stage.method, stage.seed, args.tuned_weight, args.tuned_init)
     mixed_steps = args.mixed_steps or round(args.steps / (base.labelled_fraction or 1.0))
     begun = time.perf_counter()
     if stage.method in ("supervised", "control"):
-        planned, steps = stage_config(config, labelled, args.steps if stage.method == "supervised" else mixed_steps,
-                                      args.max_steps_per_epoch)  # fmt: skip
+        wanted = args.steps if stage.method == "supervised" else control_steps(args, mixed_steps)
+        planned, steps = stage_config(config, labelled, wanted, args.max_steps_per_epoch)
         pretrain(labelled, planned, stage.checkpoint, progress=False)
     else:
         pseudo = pseudo_labels_for(stage, rest, stage_config(config, labelled, args.steps, args.max_steps_per_epoch)[0])
         # The mixed stage's epochs cover its labelled pairs as often as pre-training did.
         mixed, steps = stage_config(config, labelled, mixed_steps, args.max_steps_per_epoch)
-        parts = ABLATION.get(stage.variant, {"cycle": True, "dcp": True, "sources": 1, "init": mixed.mixed_init})
+        parts = ABLATION.get(stage.variant, TUNED_PARTS)
         motion = replace(mixed.motion_augment, source_candidates=parts["sources"],
                          probability=mixed.motion_augment.probability if parts["dcp"] else 0.0)  # fmt: skip
         mixed = replace(mixed, cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0, motion_augment=motion,
-                        mixed_init=parts["init"])  # fmt: skip
+                        mixed_init=parts["init"] or mixed.mixed_init)  # fmt: skip
         mixed_train(labelled, pseudo, mixed, stage.checkpoint, stage.folder / "supervised.pt", progress=False)
     finish_stage(stage, test_set, (time.perf_counter() - begun) / 60, steps)
 
@@ -302,6 +315,9 @@ def argument_parser(description: str = __doc__) -> argparse.ArgumentParser:
     )
     parser.add_argument("--tuned-weight", type=float, default=1.0,
                         help="lambda of the tuned SEMIM (pairs weigh lambda x their confidence)")  # fmt: skip
+    parser.add_argument("--tuned-init", choices=("parent", "scratch"), default="parent",
+                        help="the tuned mixed stage starts from the pre-trained model, or a new one")  # fmt: skip
+    parser.add_argument("--test-seed", type=int, default=404, help="simulation seed of the test sequences")
     parser.add_argument("--max-steps-per-epoch", type=int, default=60)
     parser.add_argument("--ablation-ratio", type=float, default=0.2, help="ratio of the ablation; 0: none")
     parser.add_argument(
@@ -322,7 +338,8 @@ def benchmark_data(args: argparse.Namespace) -> tuple[list[LabelledSequence], li
     """-> (training sequences, test sequences, the cpu SEMIM settings on Cars), simulated once."""
     torch.set_num_threads(args.threads)
     train_set = simulated(args.out / "train", args.train_sequences, args.frames, seed=303)
-    test_set = simulated(args.out / "test", args.test_sequences, args.frames, seed=404)
+    test_folder = args.out / ("test" if args.test_seed == 404 else f"test-{args.test_seed}")  # 404: as before
+    test_set = simulated(test_folder, args.test_sequences, args.frames, seed=args.test_seed)
     base = semim_preset("cpu")
     return train_set, test_set, replace(base, categories=(CATEGORY,), train=replace(base.train, threads=args.threads))
 

@@ -35,7 +35,6 @@ import os
 import pickle
 import statistics
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -102,7 +101,7 @@ def run_relabelled(
     """Round 2: the round-1 model's pseudo labels, then that model fine-tuned on them for budget / 2 steps."""
     n_labelled = labelled_count(stage.ratio, len(train_set))
     labelled, rest = train_set[:n_labelled], train_set[n_labelled:]
-    config = replace(method_config(base, "semim", stage.seed, args.tuned_weight), mixed_init="parent")
+    config = method_config(base, "semim", stage.seed, args.tuned_weight, tuned_init="parent")
     begun = time.perf_counter()
     pseudo = pseudo_labels_for(stage, rest, config, model=parent.checkpoint, tag=RELABEL_TAG)
     mixed, steps = stage_config(config, labelled, budget - budget // 2, args.max_steps_per_epoch)
@@ -243,7 +242,9 @@ def main() -> None:
     parser.add_argument("--ratio", type=float, default=0.05, help="the label ratio of the curve")
     parser.add_argument("--budgets", type=int, nargs="+", default=[1920, 3840], help="steps of the mixed stage")
     parser.add_argument("--relabel", action="store_true", help="add the two-round row (SEMIM relabelled)")
-    parser.set_defaults(results=Path("benchmarks/results/semim_budget.json"))
+    # The curve's one-round SEMIM trains a new model (its results were measured so); the control gets
+    # the mixed stage's steps.
+    parser.set_defaults(results=Path("benchmarks/results/semim_budget.json"), tuned_init="scratch")
     args = parser.parse_args()
     train_set, test_set, base = benchmark_data(args)
     stages = budget_stages(args, base)
