@@ -218,7 +218,8 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
         planned, steps = stage_config(config, labelled, wanted, args.max_steps_per_epoch)
         pretrain(labelled, planned, stage.checkpoint, progress=False)
     else:
-        pseudo = pseudo_labels_for(stage, rest, stage_config(config, labelled, args.steps, args.max_steps_per_epoch)[0])
+        pretraining, pretrained_steps = stage_config(config, labelled, args.steps, args.max_steps_per_epoch)
+        pseudo = pseudo_labels_for(stage, rest, pretraining)
         # The mixed stage's epochs cover its labelled pairs as often as pre-training did.
         mixed, steps = stage_config(config, labelled, mixed_steps, args.max_steps_per_epoch)
         parts = ABLATION.get(stage.variant, TUNED_PARTS)
@@ -227,6 +228,7 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
         mixed = replace(mixed, cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0, motion_augment=motion,
                         mixed_init=parts["init"] or mixed.mixed_init)  # fmt: skip
         mixed_train(labelled, pseudo, mixed, stage.checkpoint, stage.folder / "supervised.pt", progress=False)
+        steps += pretrained_steps if mixed.mixed_init == "parent" else 0  # the steps its model has had
     finish_stage(stage, test_set, (time.perf_counter() - begun) / 60, steps)
 
 
