@@ -27,7 +27,8 @@ Stages are a work queue under --out: a process claims a stage by creating its ``
 takes the next stage whose inputs are ready; the same command started again resumes, taking over the
 stages whose process is gone. Start the same command in several processes to share the work (one thread each
 on a 2-core machine); whichever finds everything done writes ``benchmarks/results/label_efficiency.json``
-(``--results``: one row per method, fraction and seed) and prints the table (label_efficiency_table).
+(``--results``: one row per method, fraction and seed; its plot beside it, .png) and prints the table
+(label_efficiency_table).
 
     .venv/bin/python benchmarks/bench_label_efficiency.py --threads 1 &
     .venv/bin/python benchmarks/bench_label_efficiency.py --threads 1
@@ -45,7 +46,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
-from label_efficiency_table import ResultRow, format_table, write_results  # this folder (run as a script)
+from label_efficiency_table import ResultRow, format_table, plot_table, write_results  # this folder (run as a script)
 
 from autolabel.data.kitti import list_kitti_sequences, read_kitti_sequence
 from autolabel.data.types import LabelledSequence, Track
@@ -282,6 +283,7 @@ def assemble(args: argparse.Namespace, stages: list[Stage], train_set: list[Labe
         if s.method != "ablation"
     ]
     write_results(rows, args.results)
+    plot_table(rows, args.results.with_suffix(".png"))
     table = format_table(rows)
     for seed in args.seeds:
         ablation = {s.variant: results[s]["report"] for s in stages if s.method == "ablation" and s.seed == seed}

@@ -1,6 +1,6 @@
 """The label-efficiency table from per-seed results: means, standard deviations and which
-differences count (more than twice their standard error). Used by bench_label_efficiency.py;
-also runs on its own over a results file:
+differences count (more than twice their standard error), and their plot. Used by
+bench_label_efficiency.py; also runs on its own over a results file (``--plot``: the PNG too):
 
     .venv/bin/python benchmarks/label_efficiency_table.py benchmarks/results/label_efficiency.json
 """
@@ -13,6 +13,11 @@ import math
 import statistics
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt  # noqa: E402
 
 METHODS = ("supervised", "control", "semim_paper", "semim")
 """The table's rows: supervised; supervised for SEMIM's step count (the compute-matched control);
@@ -129,10 +134,51 @@ def read_results(path: Path) -> list[ResultRow]:
     return [ResultRow(**row) for row in json.loads(path.read_text())]
 
 
+def plot_table(rows: list[ResultRow], path: Path) -> None:
+    """Left: Success per method against the labelled fraction (lines: means, dots: seeds). Right:
+    SEMIM (tuned, the paper's) minus the control seed by seed, mean ± 2 standard errors."""
+    fractions = sorted({row.labelled_fraction for row in rows})
+    where = {f: i for i, f in enumerate(fractions)}  # evenly spaced columns, as in the table
+    figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for method in METHODS:
+        mine = [r for r in rows if r.method == method]
+        if not mine:
+            continue
+        means = cells(mine)
+        xs = sorted(f for m, f in means if m == method)
+        line = left.plot([where[f] for f in xs], [means[method, f].mean for f in xs], marker="o", label=LABELS[method])
+        left.scatter([where[r.labelled_fraction] for r in mine], [r.success for r in mine], s=12, alpha=0.5,
+                     color=line[0].get_color())  # fmt: skip
+    for offset, method in ((-0.06, "semim"), (0.06, "semim_paper")):
+        paired = [(f, paired_difference(rows, method, "control", f)) for f in fractions]
+        paired = [(f, p) for f, p in paired if p is not None]
+        if paired:
+            right.errorbar([where[f] + offset for f, _ in paired], [p[0] for _, p in paired],
+                           yerr=[2 * p[1] for _, p in paired], marker="o", capsize=4, linestyle="none",
+                           label=f"{LABELS[method]} − control (± 2 SE)")  # fmt: skip
+    right.axhline(0, color="red", linestyle=":")
+    for axis, label in ((left, "OPE Success, test Cars"), (right, "Success gap, seed by seed")):
+        axis.set_xticks(range(len(fractions)), [f"{round(f * 100)} %" for f in fractions])
+        axis.set_xlim(-0.5, len(fractions) - 0.5)
+        axis.set_xlabel("labelled training sequences")
+        axis.set_ylabel(label)
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    figure.suptitle("Label efficiency on the simulated benchmark, cpu preset (dots: training seeds)")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("results", type=Path)
-    print(format_table(read_results(parser.parse_args().results)))
+    parser.add_argument("--plot", type=Path, default=None, help="also write the plot to this PNG")
+    args = parser.parse_args()
+    rows = read_results(args.results)
+    print(format_table(rows))
+    if args.plot:
+        plot_table(rows, args.plot)
 
 
 if __name__ == "__main__":
