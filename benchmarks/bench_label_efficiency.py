@@ -321,7 +321,8 @@ def argument_parser(description: str = __doc__) -> argparse.ArgumentParser:
                         help="lambda of the tuned SEMIM (pairs weigh lambda x their confidence)")  # fmt: skip
     parser.add_argument("--tuned-init", choices=("parent", "scratch"), default="parent",
                         help="the tuned mixed stage starts from the pre-trained model, or a new one")  # fmt: skip
-    parser.add_argument("--test-seed", type=int, default=404, help="simulation seed of the test sequences")
+    parser.add_argument("--test-seed", type=int, default=505,
+                        help="test sequences' simulation seed (505: no choice was made on it; 404 before)")  # fmt: skip
     parser.add_argument("--max-steps-per-epoch", type=int, default=60)
     parser.add_argument("--ablation-ratio", type=float, default=0.2, help="ratio of the ablation; 0: none")
     parser.add_argument(

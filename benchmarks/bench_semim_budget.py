@@ -242,9 +242,9 @@ def main() -> None:
     parser.add_argument("--ratio", type=float, default=0.05, help="the label ratio of the curve")
     parser.add_argument("--budgets", type=int, nargs="+", default=[1920, 3840], help="steps of the mixed stage")
     parser.add_argument("--relabel", action="store_true", help="add the two-round row (SEMIM relabelled)")
-    # The curve's one-round SEMIM trains a new model (its results were measured so); the control gets
-    # the mixed stage's steps.
-    parser.set_defaults(results=Path("benchmarks/results/semim_budget.json"), tuned_init="scratch")
+    # The curve was measured so: its one-round SEMIM trains a new model, the control gets the mixed
+    # stage's steps, and both are scored on the first test set.
+    parser.set_defaults(results=Path("benchmarks/results/semim_budget.json"), tuned_init="scratch", test_seed=404)
     args = parser.parse_args()
     train_set, test_set, base = benchmark_data(args)
     stages = budget_stages(args, base)
