@@ -6,7 +6,9 @@ of the mixed stage and of the control) tuned SEMIM trails the control at 5 % lab
 labelled sequence the model is short of steps, and a mixed batch shows the labelled pairs half as
 often. Here the mixed stage and the control get each of ``--budgets`` steps; the pre-trained model
 and its pseudo labels stay those of the table (480 steps, linked from its folders, so only the
-budget changes). The table's own 960-step stages are the first point of the curve.
+budget changes). The table's own 960-step stages are the first point of the curve. With
+``--tuned-init parent`` (the table's tuned recipe: the mixed stage fine-tunes the pre-trained model)
+the control gets the pre-training's steps too, and the curve's steps are each model's in all.
 
 Run it after bench_label_efficiency.py has done the ratio (same --out; the stages share its work
 queue, so several processes split them):
@@ -35,6 +37,7 @@ import os
 import pickle
 import statistics
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -45,6 +48,7 @@ from bench_label_efficiency import (  # noqa: E402
     Stage,
     argument_parser,
     benchmark_data,
+    control_steps,
     finish_stage,
     labelled_count,
     method_config,
@@ -71,15 +75,43 @@ PRETRAINING = ("supervised.pt", "supervised.done", "pseudo-offline.pkl", "pseudo
 """What a budget's stages share with the label-efficiency table's stage of the same seed and ratio."""
 
 
-def budget_stages(args: argparse.Namespace, base: SemimConfig) -> dict[Stage, int]:
-    """Every stage -> its mixed-stage budget: the table's own stages at its default budget, then
-    each of ``--budgets`` (budget by budget, each with every seed, the longer SEMIM run first)."""
+@dataclass(frozen=True)
+class Budget:
+    """A stage's steps: its mixed stage's (the control: as many as its SEMIM's model has in all,
+    bench_label_efficiency.control_steps) and those of the pre-trained model it starts from."""
+
+    mixed: int
+    pretraining: int
+
+    def total(self, args: argparse.Namespace) -> int:
+        """The steps its model was trained for: the mixed stage's, and the pre-training's when fine-tuning."""
+        return control_steps(argparse.Namespace(**{**vars(args), "steps": self.pretraining}), self.mixed)
+
+
+def budget_stages(args: argparse.Namespace, base: SemimConfig) -> dict[Stage, Budget]:
+    """Every stage -> its budget: the table's own stages at its default budget, then each of
+    ``--budgets`` (budget by budget, each with every seed, the longer SEMIM run first).
+
+    ``--scaled``: at mixed budget M the SEMIM stage fine-tunes a model of its own, pre-trained for
+    M x (the table's pre-training / mixed steps); its control (as many steps in all) is the one the
+    fixed-pretraining curve trains for that total, in that curve's folder, so the two curves share it.
+    """
     default = round(args.steps / (base.labelled_fraction or 1.0))  # as bench_label_efficiency.run_stage
-    stages = {Stage(m, args.ratio, seed, args.out): default for seed in args.seeds for m in METHODS}
+    stages = {Stage(m, args.ratio, seed, args.out): Budget(default, args.steps) for seed in args.seeds for m in METHODS}
     methods = (*reversed(METHODS), *((RELABELLED,) if args.relabel else ()))
     for budget in args.budgets:
         root = args.out / f"budget-{budget}"
-        stages |= {Stage(m, args.ratio, seed, root): budget for seed in args.seeds for m in methods}
+        if not args.scaled:
+            stages |= {Stage(m, args.ratio, seed, root): Budget(budget, args.steps) for seed in args.seeds
+                       for m in methods}  # fmt: skip
+            continue
+        pretraining = round(budget * args.steps / default)
+        control = Budget(budget + pretraining - args.steps, args.steps)
+        own = args.out / f"budget-{budget}-scaled"
+        for seed in args.seeds:
+            stages[Stage("supervised", args.ratio, seed, own)] = Budget(0, pretraining)
+            stages[Stage("semim", args.ratio, seed, own)] = Budget(budget, pretraining)
+            stages[Stage("control", args.ratio, seed, args.out / f"budget-{control.mixed}")] = control
     return stages
 
 
@@ -110,7 +142,7 @@ def run_relabelled(
 
 
 def pseudo_quality_lines(
-    stages: dict[Stage, int], train_set: list[LabelledSequence], ratio: float, pretrain_steps: int
+    stages: dict[Stage, Budget], train_set: list[LabelledSequence], ratio: float, pretrain_steps: int
 ) -> list[str]:
     """The quality of each round's pseudo labels (mean IoU with the hidden truth), per relabelled stage."""
     rest = train_set[labelled_count(ratio, len(train_set)) :]
@@ -125,7 +157,7 @@ def pseudo_quality_lines(
                 tracks = pickle.loads(cache.read_bytes())
                 pseudo = [LabelledSequence(s.sequence, t) for s, t in zip(rest, tracks, strict=True)]
                 q = pseudo_label_quality(score_pseudo_boxes(rest, pseudo))
-                lines.append(f"- budget {budget:,}, seed {stage.seed}, pseudo labels of {name}: mean IoU "
+                lines.append(f"- budget {budget.mixed:,}, seed {stage.seed}, pseudo labels of {name}: mean IoU "
                              f"{q['mean_iou']:.3f}, {q['share_good'] * 100:.1f} % above 0.5, "
                              f"Spearman {q['spearman']:.2f}")  # fmt: skip
     return lines
@@ -143,14 +175,15 @@ def link_pretraining(stage: Stage, table_root: Path) -> None:
             os.link(source / name, stage.folder / name)
 
 
-def result_rows(stages: dict[Stage, int]) -> list[ResultRow]:
-    """The done stages' scores; ``steps`` is the budget asked for (the stage's epochs round it)."""
+def result_rows(stages: dict[Stage, Budget], args: argparse.Namespace) -> list[ResultRow]:
+    """The done stages' scores (the compared rows); ``steps`` is the steps each model was trained
+    for (the budget asked, and the pre-training when the tuned SEMIM fine-tunes; epochs round them)."""
     rows = []
     for stage, budget in stages.items():
-        if stage.marker(".done").is_file():
+        if stage.method in ROW_LABELS and stage.marker(".done").is_file():
             report = pickle.loads(stage.marker(".report.pkl").read_bytes())["report"]
-            rows.append(ResultRow(stage.method, stage.ratio, stage.seed, budget, report.mean.success,
-                                  report.mean.precision))  # fmt: skip
+            rows.append(ResultRow(stage.method, stage.ratio, stage.seed, budget.total(args),
+                                  report.mean.success, report.mean.precision))  # fmt: skip
     return rows
 
 
@@ -189,7 +222,7 @@ def format_budget_table(rows: list[ResultRow]) -> str:
     score = {(r.method, r.steps, r.seed): r.success for r in rows}
     methods = [m for m in ROW_LABELS if any(r.method == m for r in rows)]
     semims = [m for m in methods if m != "control"]
-    header = ["budget (steps)", "seeds", *(f"{ROW_LABELS[m]}, Success per seed" for m in methods),
+    header = ["steps of each model", "seeds", *(f"{ROW_LABELS[m]}, Success per seed" for m in methods),
               *(f"{ROW_LABELS[m]} − control (mean ± SE)" for m in semims)]  # fmt: skip
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for budget in sorted({r.steps for r in rows}):
@@ -206,7 +239,7 @@ def format_budget_table(rows: list[ResultRow]) -> str:
     return "\n".join(lines) + "\n\n" + "\n".join(notes)
 
 
-def plot(rows: list[ResultRow], path: Path) -> None:
+def plot(rows: list[ResultRow], path: Path, title: str) -> None:
     figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
     for method, label in ROW_LABELS.items():
         mine = sorted((r.steps, r.success) for r in rows if r.method == method)
@@ -228,11 +261,11 @@ def plot(rows: list[ResultRow], path: Path) -> None:
         axis.set_xscale("log", base=2)
         axis.set_xticks(budgets, [f"{b:,}" for b in budgets])
         axis.minorticks_off()
-        axis.set_xlabel("optimiser steps of the mixed stage / the control")
+        axis.set_xlabel("optimiser steps of each model")
         axis.set_ylabel(label)
         axis.grid(alpha=0.3)
     left.legend(fontsize=8)
-    figure.suptitle("Label-efficiency benchmark, one labelled sequence of 20 (5 %), cpu preset, dots: seeds")
+    figure.suptitle(title)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
 
@@ -242,39 +275,48 @@ def main() -> None:
     parser.add_argument("--ratio", type=float, default=0.05, help="the label ratio of the curve")
     parser.add_argument("--budgets", type=int, nargs="+", default=[1920, 3840], help="steps of the mixed stage")
     parser.add_argument("--relabel", action="store_true", help="add the two-round row (SEMIM relabelled)")
+    parser.add_argument("--scaled", action="store_true",
+                        help="SEMIM pre-trains for the table's share of each budget (--tuned-init parent)")  # fmt: skip
     # The curve was measured so: its one-round SEMIM trains a new model, the control gets the mixed
     # stage's steps, and both are scored on the first test set.
     parser.set_defaults(results=Path("benchmarks/results/semim_budget.json"), tuned_init="scratch", test_seed=404)
     args = parser.parse_args()
+    if args.scaled and (args.tuned_init != "parent" or args.relabel):
+        parser.error("--scaled is the fine-tuning recipe's curve: give --tuned-init parent, without --relabel")
     train_set, test_set, base = benchmark_data(args)
     stages = budget_stages(args, base)
     default = round(args.steps / (base.labelled_fraction or 1.0))
     if not args.report_only:
         budgets = [stage for stage in stages if stage.root != args.out]  # the table's stages are its own work
         for stage in budgets:
-            link_pretraining(stage, args.out)
+            if stages[stage].pretraining == args.steps and stage.method != "control":
+                link_pretraining(stage, args.out)
 
         def run(stage: Stage) -> None:
+            budget = stages[stage]
             if stage.method == RELABELLED:
-                parent = first_round(stage, stages[stage], default, args.out)
-                run_relabelled(stage, parent, stages[stage], args, train_set, test_set, base)
+                parent = first_round(stage, budget.mixed, default, args.out)
+                run_relabelled(stage, parent, budget.mixed, args, train_set, test_set, base)
                 return
-            at_budget = argparse.Namespace(**{**vars(args), "mixed_steps": stages[stage]})
+            at_budget = argparse.Namespace(**{**vars(args), "steps": budget.pretraining, "mixed_steps": budget.mixed})
             run_stage(stage, at_budget, train_set, test_set, base)
 
         def inputs_ready(stage: Stage) -> bool:  # round 2 waits for its round 1
-            first = first_round(stage, stages[stage], default, args.out)
+            first = first_round(stage, stages[stage].mixed, default, args.out)
             return ready(stage) and (stage.method != RELABELLED or first.marker(".done").is_file())
 
         work_through(budgets, run, inputs_ready)
-    rows = result_rows(stages)
+    rows = result_rows(stages, args)
     write_results(rows, args.results)
     text = format_budget_table(rows)
     quality = pseudo_quality_lines(stages, train_set, args.ratio, args.steps)
     if quality:
         text += "\n\nPseudo labels against the unlabelled sequences' hidden truth:\n" + "\n".join(quality)
     args.results.with_suffix(".md").write_text(text + "\n")
-    plot(rows, args.results.with_suffix(".png"))
+    recipe = "fine-tuning the pre-trained model" if args.tuned_init == "parent" else "a new network"
+    recipe += " pre-trained for a third of each budget" if args.scaled else ""
+    plot(rows, args.results.with_suffix(".png"), f"Label-efficiency benchmark at {args.ratio:.0%} labels, "
+         f"tuned SEMIM {recipe}, test seed {args.test_seed}, cpu preset; dots: seeds")  # fmt: skip
     print(text)
 
 
