@@ -54,10 +54,14 @@ class DemoConfig:
 
         The mixed stage fine-tunes the pre-trained model (as ``auto-label --adapt`` does): at the
         demo's 300 steps a new network trained from scratch on both sets only caught up with it.
+        It starts at the pre-training's last learning rate (the cpu preset's 3e-3 decayed once):
+        restarting at 3e-3 lost 1-2 Success of the pre-trained model's on the sets of seeds 1
+        and 2 (benchmarks/results/demo_semim.md).
         """
         return {
             "mode": "offline",
             "mixed_init": "parent",
+            "mixed_lr": 3e-4,
             "categories": [CATEGORY],
             "pretrain_epochs": self.epochs,
             "mixed_epochs": self.epochs,

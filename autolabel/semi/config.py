@@ -86,6 +86,10 @@ class SemimConfig:
     grad_clip_norm: the mixed stage clips the global gradient norm at this value (paper: 1,
         against exploding gradients of the cycle); None: no clipping. The pre-training stage
         keeps ``train.grad_clip_norm``.
+    mixed_lr: the mixed stage's initial learning rate (then decayed as ``train`` says); None:
+        ``train.lr``, as the pre-training (the paper trains a new network, so both start alike).
+        Fine-tuning (``mixed_init="parent"``) at a lower rate keeps more of what the parent
+        learnt: the demo fine-tunes at the pre-training's last rate (benchmarks/results/demo_semim.md).
     cycle_reach_m: points of a cycle sample are kept this much farther out than the search
         region, so that the backward search region around the forward box is complete as long
         as the forward box lies within that distance of the reference box.
@@ -113,6 +117,7 @@ class SemimConfig:
     pseudo_min_confidence: float | None = None
     pseudo_max_frames: int | None = None
     grad_clip_norm: float | None = 1.0
+    mixed_lr: float | None = None
     cycle_reach_m: float = 2.0
     mixed_init: MixedInit = "scratch"
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -155,6 +160,8 @@ class SemimConfig:
             raise ConfigError(f"SemimConfig.pseudo_max_frames must be an integer >= 2 or None, got {window!r}")
         if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
             raise ConfigError(f"SemimConfig.grad_clip_norm must be > 0 or None, got {self.grad_clip_norm}")
+        if self.mixed_lr is not None and not self.mixed_lr > 0:
+            raise ConfigError(f"SemimConfig.mixed_lr must be > 0 or None, got {self.mixed_lr}")
 
     def pseudo_labels_are_auto_labels(self, categories: Collection[str]) -> bool:
         """Whether the pseudo labels of objects of ``categories`` followed to the sequence's end
@@ -174,8 +181,10 @@ class SemimConfig:
         return replace(self.train, epochs=self.pretrain_epochs)
 
     def mixed_config(self) -> TrainConfig:
-        """The TrainConfig of the mixed stage: ``train`` for ``mixed_epochs``, clipped gradients."""
-        return replace(self.train, epochs=self.mixed_epochs, grad_clip_norm=self.grad_clip_norm)
+        """The TrainConfig of the mixed stage: ``train`` for ``mixed_epochs``, clipped gradients,
+        starting at ``mixed_lr``."""
+        lr = self.train.lr if self.mixed_lr is None else self.mixed_lr
+        return replace(self.train, epochs=self.mixed_epochs, grad_clip_norm=self.grad_clip_norm, lr=lr)
 
 
 def semim_preset(name: str, kind: Literal["m2track", "mvanilla"] = "m2track") -> SemimConfig:

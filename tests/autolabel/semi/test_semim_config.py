@@ -38,6 +38,9 @@ def test_stage_configs_take_the_stage_epochs_and_only_the_mixed_stage_clips() ->
     assert (pretrain.epochs, mixed.epochs) == (30, 30)
     assert pretrain.grad_clip_norm is None and mixed.grad_clip_norm == 1.0
     assert pretrain.lr == mixed.lr == config.train.lr == 3e-3
+    slower = replace(config, mixed_lr=3e-4)
+    assert slower.mixed_config().lr == 3e-4 and slower.pretrain_config().lr == 3e-3  # the mixed stage's only
+    assert replace(slower.mixed_config(), lr=3e-3) == mixed
     assert config.pseudo_min_confidence is None and config.pseudo_weighting == "confidence"
     assert config.pseudo_labeller == "offline"
 
@@ -65,6 +68,8 @@ def test_round_trip_and_errors() -> None:
         SemimConfig(cycle_weight=-0.1)
     with pytest.raises(ConfigError, match="grad_clip_norm"):
         SemimConfig(grad_clip_norm=0.0)
+    with pytest.raises(ConfigError, match="mixed_lr"):
+        config_from_dict(SemimConfig, {"mixed_lr": 0})
     with pytest.raises(ConfigError, match="pseudo_min_confidence"):
         SemimConfig(pseudo_min_confidence=1.5)
     with pytest.raises(ConfigError, match="pseudo_labeller.*'online'"):
