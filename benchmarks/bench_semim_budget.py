@@ -142,24 +142,28 @@ def run_relabelled(
 
 
 def pseudo_quality_lines(
-    stages: dict[Stage, Budget], train_set: list[LabelledSequence], ratio: float, pretrain_steps: int
+    stages: dict[Stage, Budget], train_set: list[LabelledSequence], args: argparse.Namespace
 ) -> list[str]:
-    """The quality of each round's pseudo labels (mean IoU with the hidden truth), per relabelled stage."""
-    rest = train_set[labelled_count(ratio, len(train_set)) :]
-    lines = []
+    """The quality of the pseudo labels the SEMIM stages trained on (mean IoU with the hidden
+    truth): those of each pre-trained model, and for a relabelled stage its round 2's."""
+    rest = train_set[labelled_count(args.ratio, len(train_set)) :]
+    lines, seen = [], set()
     for stage, budget in stages.items():
-        if stage.method != RELABELLED:
+        if stage.method not in ("semim", RELABELLED):
             continue
-        rounds = ((f"round 1 (the {pretrain_steps}-step model)", ""), ("round 2 (the round-1 model)", RELABEL_TAG))
+        rounds = [(f"the {budget.pretraining:,}-step pre-trained model", "")]
+        if stage.method == RELABELLED:
+            rounds = [(f"round 1 ({rounds[0][0]})", ""), ("round 2 (the round-1 model)", RELABEL_TAG)]
         for name, tag in rounds:
             cache = stage.folder / f"pseudo-offline{tag}.pkl"
-            if cache.is_file():
+            if cache.is_file() and (cache.stat().st_ino, cache.stat().st_dev) not in seen:
+                seen.add((cache.stat().st_ino, cache.stat().st_dev))  # a budget's link to the table's labels
                 tracks = pickle.loads(cache.read_bytes())
                 pseudo = [LabelledSequence(s.sequence, t) for s, t in zip(rest, tracks, strict=True)]
                 q = pseudo_label_quality(score_pseudo_boxes(rest, pseudo))
-                lines.append(f"- budget {budget.mixed:,}, seed {stage.seed}, pseudo labels of {name}: mean IoU "
-                             f"{q['mean_iou']:.3f}, {q['share_good'] * 100:.1f} % above 0.5, "
-                             f"Spearman {q['spearman']:.2f}")  # fmt: skip
+                lines.append(f"- {ROW_LABELS[stage.method]}, {budget.total(args):,} steps, seed "
+                             f"{stage.seed}, pseudo labels of {name}: mean IoU {q['mean_iou']:.3f}, "
+                             f"{q['share_good'] * 100:.1f} % above 0.5, Spearman {q['spearman']:.2f}")  # fmt: skip
     return lines
 
 
@@ -309,7 +313,7 @@ def main() -> None:
     rows = result_rows(stages, args)
     write_results(rows, args.results)
     text = format_budget_table(rows)
-    quality = pseudo_quality_lines(stages, train_set, args.ratio, args.steps)
+    quality = pseudo_quality_lines(stages, train_set, args)
     if quality:
         text += "\n\nPseudo labels against the unlabelled sequences' hidden truth:\n" + "\n".join(quality)
     args.results.with_suffix(".md").write_text(text + "\n")
