@@ -6,7 +6,8 @@ of the mixed stage and of the control) tuned SEMIM trails the control at 5 % lab
 labelled sequence the model is short of steps, and a mixed batch shows the labelled pairs half as
 often. Here the mixed stage and the control get each of ``--budgets`` steps; the pre-trained model
 and its pseudo labels stay those of the table (480 steps, linked from its folders, so only the
-budget changes). The table's own 960-step stages are the first point of the curve. With
+budget changes). The table's own 960-step stages are the first point of the curve (or, where
+they are not under --out, the rows of its results file given as ``--table-results``). With
 ``--tuned-init parent`` (the table's tuned recipe: the mixed stage fine-tunes the pre-trained model)
 the control gets the pre-training's steps too, and the curve's steps are each model's in all.
 
@@ -58,7 +59,7 @@ from bench_label_efficiency import (  # noqa: E402
     stage_config,
     work_through,
 )
-from label_efficiency_table import ResultRow, write_results  # noqa: E402
+from label_efficiency_table import ResultRow, read_results, write_results  # noqa: E402
 
 from autolabel.data.types import LabelledSequence  # noqa: E402
 from autolabel.semi.config import SemimConfig  # noqa: E402
@@ -191,6 +192,14 @@ def result_rows(stages: dict[Stage, Budget], args: argparse.Namespace) -> list[R
     return rows
 
 
+def with_table_rows(rows: list[ResultRow], table: list[ResultRow], ratio: float) -> list[ResultRow]:
+    """``rows`` and, for every seed the curve has no table-budget stage of, the label-efficiency
+    results' control and tuned SEMIM rows at ``ratio`` (the same stages, scored by that run)."""
+    have = {(r.method, r.steps, r.seed) for r in rows}
+    return rows + [r for r in table if r.method in METHODS and r.labelled_fraction == ratio
+                   and (r.method, r.steps, r.seed) not in have]  # fmt: skip
+
+
 def gaps_by_budget(rows: list[ResultRow], method: str = "semim") -> dict[int, list[float]]:
     """Budget -> ``method``'s Success minus the control's, seed by seed (seeds with both rows)."""
     score = {(r.method, r.steps, r.seed): r.success for r in rows}
@@ -281,6 +290,9 @@ def main() -> None:
     parser.add_argument("--relabel", action="store_true", help="add the two-round row (SEMIM relabelled)")
     parser.add_argument("--scaled", action="store_true",
                         help="SEMIM pre-trains for the table's share of each budget (--tuned-init parent)")  # fmt: skip
+    parser.add_argument("--table-results", type=Path,
+                        help="label-efficiency results (.json) whose control and tuned SEMIM rows at --ratio are "
+                        "the table-budget point where its stages are not under --out")  # fmt: skip
     # The curve was measured so: its one-round SEMIM trains a new model, the control gets the mixed
     # stage's steps, and both are scored on the first test set.
     parser.set_defaults(results=Path("benchmarks/results/semim_budget.json"), tuned_init="scratch", test_seed=404)
@@ -311,6 +323,8 @@ def main() -> None:
 
         work_through(budgets, run, inputs_ready)
     rows = result_rows(stages, args)
+    if args.table_results:
+        rows = with_table_rows(rows, read_results(args.table_results), args.ratio)
     write_results(rows, args.results)
     text = format_budget_table(rows)
     quality = pseudo_quality_lines(stages, train_set, args)
