@@ -332,9 +332,9 @@ def main() -> None:
         text += "\n\nPseudo labels against the unlabelled sequences' hidden truth:\n" + "\n".join(quality)
     args.results.with_suffix(".md").write_text(text + "\n")
     recipe = "fine-tuning the pre-trained model" if args.tuned_init == "parent" else "a new network"
-    recipe += " pre-trained for a third of each budget" if args.scaled else ""
-    plot(rows, args.results.with_suffix(".png"), f"Label-efficiency benchmark at {args.ratio:.0%} labels, "
-         f"tuned SEMIM {recipe}, test seed {args.test_seed}, cpu preset; dots: seeds")  # fmt: skip
+    recipe += ", which had a third of each budget" if args.scaled else ""
+    plot(rows, args.results.with_suffix(".png"), f"Label-efficiency benchmark at {args.ratio:.0%} labels: tuned "
+         f"SEMIM {recipe}\ntest seed {args.test_seed}, cpu preset; dots: seeds")  # fmt: skip
     print(text)
 
 
