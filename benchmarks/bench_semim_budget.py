@@ -39,6 +39,7 @@ import pickle
 import statistics
 import time
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 import matplotlib
@@ -157,8 +158,9 @@ def pseudo_quality_lines(
             rounds = [(f"round 1 ({rounds[0][0]})", ""), ("round 2 (the round-1 model)", RELABEL_TAG)]
         for name, tag in rounds:
             cache = stage.folder / f"pseudo-offline{tag}.pkl"
-            if cache.is_file() and (cache.stat().st_ino, cache.stat().st_dev) not in seen:
-                seen.add((cache.stat().st_ino, cache.stat().st_dev))  # a budget's link to the table's labels
+            file_id = (cache.stat().st_ino, cache.stat().st_dev) if cache.is_file() else None
+            if file_id and file_id not in seen:  # a budget's hard link to the table's labels counts once
+                seen.add(file_id)
                 tracks = pickle.loads(cache.read_bytes())
                 pseudo = [LabelledSequence(s.sequence, t) for s, t in zip(rest, tracks, strict=True)]
                 q = pseudo_label_quality(score_pseudo_boxes(rest, pseudo))
@@ -332,7 +334,8 @@ def main() -> None:
         text += "\n\nPseudo labels against the unlabelled sequences' hidden truth:\n" + "\n".join(quality)
     args.results.with_suffix(".md").write_text(text + "\n")
     recipe = "fine-tuning the pre-trained model" if args.tuned_init == "parent" else "a new network"
-    recipe += ", which had a third of each budget" if args.scaled else ""
+    share = Fraction(args.steps, args.steps + default)  # the pre-training's share of a scaled budget
+    recipe += f", which had {share.numerator}/{share.denominator} of each budget" if args.scaled else ""
     plot(rows, args.results.with_suffix(".png"), f"Label-efficiency benchmark at {args.ratio:.0%} labels: tuned "
          f"SEMIM {recipe}\ntest seed {args.test_seed}, cpu preset; dots: seeds")  # fmt: skip
     print(text)
