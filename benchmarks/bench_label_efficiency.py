@@ -186,6 +186,12 @@ def method_config(base: SemimConfig, method: str, seed: int, tuned_weight: float
     return config
 
 
+def default_mixed_steps(args: argparse.Namespace, base: SemimConfig) -> int:
+    """The mixed stage's steps when --mixed-steps is not given: as many labelled pairs as the
+    pre-training's --steps showed, at the mixed batch's labelled share."""
+    return round(args.steps / (base.labelled_fraction or 1.0))
+
+
 def control_steps(args: argparse.Namespace, mixed_steps: int) -> int:
     """The control's steps: as many as the tuned SEMIM's model was trained for (its mixed stage, and
     the pre-training too when the mixed stage fine-tunes the pre-trained model)."""
@@ -212,7 +218,7 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
     n_labelled = labelled_count(stage.ratio, len(train_set))
     labelled, rest = train_set[:n_labelled], train_set[n_labelled:]
     config = method_config(base, stage.method, stage.seed, args.tuned_weight, args.tuned_init)
-    mixed_steps = args.mixed_steps or round(args.steps / (base.labelled_fraction or 1.0))
+    mixed_steps = args.mixed_steps or default_mixed_steps(args, base)
     begun = time.perf_counter()
     if stage.method in ("supervised", "control"):
         wanted = args.steps if stage.method == "supervised" else control_steps(args, mixed_steps)

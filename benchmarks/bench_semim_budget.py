@@ -51,6 +51,7 @@ from bench_label_efficiency import (  # noqa: E402
     argument_parser,
     benchmark_data,
     control_steps,
+    default_mixed_steps,
     finish_stage,
     labelled_count,
     method_config,
@@ -98,7 +99,7 @@ def budget_stages(args: argparse.Namespace, base: SemimConfig) -> dict[Stage, Bu
     M x (the table's pre-training / mixed steps); its control (as many steps in all) is the one the
     fixed-pretraining curve trains for that total, in that curve's folder, so the two curves share it.
     """
-    default = round(args.steps / (base.labelled_fraction or 1.0))  # as bench_label_efficiency.run_stage
+    default = default_mixed_steps(args, base)
     stages = {Stage(m, args.ratio, seed, args.out): Budget(default, args.steps) for seed in args.seeds for m in METHODS}
     methods = (*reversed(METHODS), *((RELABELLED,) if args.relabel else ()))
     for budget in args.budgets:
@@ -158,8 +159,10 @@ def pseudo_quality_lines(
             rounds = [(f"round 1 ({rounds[0][0]})", ""), ("round 2 (the round-1 model)", RELABEL_TAG)]
         for name, tag in rounds:
             cache = stage.folder / f"pseudo-offline{tag}.pkl"
-            file_id = (cache.stat().st_ino, cache.stat().st_dev) if cache.is_file() else None
-            if file_id and file_id not in seen:  # a budget's hard link to the table's labels counts once
+            if not cache.is_file():
+                continue
+            file_id = (status := cache.stat()).st_ino, status.st_dev
+            if file_id not in seen:  # a budget's hard link to the table's labels counts once
                 seen.add(file_id)
                 tracks = pickle.loads(cache.read_bytes())
                 pseudo = [LabelledSequence(s.sequence, t) for s, t in zip(rest, tracks, strict=True)]
@@ -303,7 +306,7 @@ def main() -> None:
         parser.error("--scaled is the fine-tuning recipe's curve: give --tuned-init parent, without --relabel")
     train_set, test_set, base = benchmark_data(args)
     stages = budget_stages(args, base)
-    default = round(args.steps / (base.labelled_fraction or 1.0))
+    default = default_mixed_steps(args, base)
     if not args.report_only:
         budgets = [stage for stage in stages if stage.root != args.out]  # the table's stages are its own work
         for stage in budgets:
