@@ -46,7 +46,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
-from label_efficiency_table import ResultRow, format_table, plot_table, write_results  # this folder (run as a script)
+from label_efficiency_table import METHODS, ResultRow, format_table, plot_table, write_results  # this folder
 
 from autolabel.data.kitti import list_kitti_sequences, read_kitti_sequence
 from autolabel.data.types import LabelledSequence, Track
@@ -131,12 +131,13 @@ def labelled_count(ratio: float, train_sequences: int) -> int:
 
 def plan(args: argparse.Namespace) -> list[Stage]:
     """Every stage, ratio by ratio in the order given (each ratio's seeds together, so a run cut
-    short has whole columns), the ablation after its ratio's table rows, 100 % last."""
+    short has whole columns), the ablation after its ratio's table rows, 100 % last; of the table's
+    rows those in --methods, and always the supervised one (every SEMIM stage starts from it)."""
+    rows = [m for m in ("supervised", "semim", "semim_paper", "control") if m in args.methods or m == "supervised"]
     stages = []
     for r in args.ratios:
         for seed in args.seeds:
-            stages += [Stage("supervised", r, seed, args.out), Stage("semim", r, seed, args.out),
-                       Stage("semim_paper", r, seed, args.out), Stage("control", r, seed, args.out)]  # fmt: skip
+            stages += [Stage(method, r, seed, args.out) for method in rows]
         if math.isclose(r, args.ablation_ratio):
             stages += [Stage("ablation", r, seed, args.out, v) for seed in args.seeds for v in args.ablation_variants]
     return stages + [Stage("supervised", 1.0, seed, args.out) for seed in args.seeds]
@@ -295,9 +296,9 @@ def assemble(args: argparse.Namespace, stages: list[Stage], train_set: list[Labe
         ablation = {s.variant: results[s]["report"] for s in stages if s.method == "ablation" and s.seed == seed}
         both = [results[s]["report"] for s in stages if s.method == "semim" and s.seed == seed
                 and math.isclose(s.ratio, args.ablation_ratio)]  # fmt: skip
-        if ablation and both:
+        if ablation:  # beside the tuned row (both parts) when it was trained too
             heading = f"\n\nAblation at {round(args.ablation_ratio * 100)}% labelled, seed {seed}:\n"
-            table += heading + format_comparison(ablation | {"SEMIM (both)": both[0]})
+            table += heading + format_comparison(ablation | ({"SEMIM (both)": both[0]} if both else {}))
     table += "\n\nPseudo labels of the unlabelled training sequences against their hidden truth:\n\n"
     table += pseudo_label_table(stages, train_set)
     minutes = sum(r["minutes"] for r in results.values())
@@ -330,6 +331,8 @@ def argument_parser(description: str = __doc__) -> argparse.ArgumentParser:
     parser.add_argument("--test-seed", type=int, default=505,
                         help="test sequences' simulation seed (505: no choice was made on it; 404 before)")  # fmt: skip
     parser.add_argument("--max-steps-per-epoch", type=int, default=60)
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
+                        help="the table's rows to train (default: all; supervised is always trained)")  # fmt: skip
     parser.add_argument("--ablation-ratio", type=float, default=0.2, help="ratio of the ablation; 0: none")
     parser.add_argument(
         "--ablation-variants",

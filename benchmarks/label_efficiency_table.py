@@ -1,8 +1,13 @@
 """The label-efficiency table from per-seed results: means, standard deviations and which
 differences count (more than twice their standard error), and their plot. Used by
-bench_label_efficiency.py; also runs on its own over a results file (``--plot``: the PNG too):
+bench_label_efficiency.py; also runs on its own over results files (``--plot``: the PNG too;
+``--write``: the rows of all of them in one file, a later file's row replacing an earlier one's of
+the same method, fraction and seed, e.g. to add a column run on its own):
 
     .venv/bin/python benchmarks/label_efficiency_table.py benchmarks/results/label_efficiency.json
+    .venv/bin/python benchmarks/label_efficiency_table.py benchmarks/results/label_efficiency.json \
+        benchmarks/out/le505/le50.json --write benchmarks/results/label_efficiency.json \
+        --plot benchmarks/results/label_efficiency.png
 """
 
 from __future__ import annotations
@@ -134,6 +139,14 @@ def read_results(path: Path) -> list[ResultRow]:
     return [ResultRow(**row) for row in json.loads(path.read_text())]
 
 
+def merge_results(files: list[list[ResultRow]]) -> list[ResultRow]:
+    """The rows of all ``files``, a later file's row replacing an earlier one's of the same method,
+    labelled fraction and seed; ordered by method (METHODS), fraction and seed."""
+    merged = {(row.method, row.labelled_fraction, row.seed): row for rows in files for row in rows}
+    order = {method: i for i, method in enumerate(METHODS)}
+    return sorted(merged.values(), key=lambda r: (order.get(r.method, len(order)), r.labelled_fraction, r.seed))
+
+
 def plot_table(rows: list[ResultRow], path: Path) -> None:
     """Left: Success per method against the labelled fraction (lines: means, dots: seeds). Right:
     SEMIM (tuned, the paper's) minus the control seed by seed, mean ± 2 standard errors."""
@@ -172,10 +185,13 @@ def plot_table(rows: list[ResultRow], path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("results", type=Path)
+    parser.add_argument("results", type=Path, nargs="+", help="results files (later rows replace earlier ones)")
     parser.add_argument("--plot", type=Path, default=None, help="also write the plot to this PNG")
+    parser.add_argument("--write", type=Path, default=None, help="also write the merged rows to this results file")
     args = parser.parse_args()
-    rows = read_results(args.results)
+    rows = merge_results([read_results(path) for path in args.results])
+    if args.write:
+        write_results(rows, args.write)
     print(format_table(rows))
     if args.plot:
         plot_table(rows, args.plot)
