@@ -19,8 +19,12 @@ Rows (label_efficiency_table.METHODS), per ratio and seed:
   pair weighed lambda x its confidence) with lambda = ``--tuned-weight``, its mixed stage starting
   from the pre-trained model (``--tuned-init parent``) or a new one (``scratch``, the paper's).
 At 100 % there is nothing unlabelled: that column has the supervised row only. The ablation at
-``--ablation-ratio`` (0: none) trains the tuned mixed stage without the cycle loss and/or
-delete-cut-paste, for every seed.
+``--ablation-ratios`` (0: none) trains the tuned mixed stage without the cycle loss and/or
+delete-cut-paste (ABLATION), for every seed.
+
+The models do not depend on the test set: ``--checkpoints-from`` another run's ``--out`` tests the
+stages that run trained on this run's test set instead of training them again (to choose a recipe
+on one test set and report it on another).
 
 Stages are a work queue under --out: a process claims a stage by creating its ``.claim`` file
 (holding its process id), marks it ``.done`` when its checkpoint and test report are written, and
@@ -40,6 +44,7 @@ import argparse
 import math
 import os
 import pickle
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -63,19 +68,23 @@ from autolabel.train.pairs import build_pair_specs
 CATEGORY = "Car"
 MATCHED_SOURCES = 32
 """Source draws of the matched delete-cut-paste variant (MotionAugmentConfig.source_candidates)."""
-TUNED_PARTS = {"cycle": True, "dcp": True, "sources": 1, "init": None}
-"""The tuned mixed stage's parts (the ``semim`` row); ``init`` None: ``--tuned-init``."""
+TUNED_PARTS = {"cycle": True, "dcp": True, "sources": 1, "init": None, "labelled": None}
+"""The tuned mixed stage's parts (the ``semim`` row); ``init`` None: ``--tuned-init``; ``labelled``
+None: the preset's labelled share of a mixed batch."""
 ABLATION = {
     "pseudo labels only": TUNED_PARTS | {"cycle": False, "dcp": False},
     "+ cycle loss": TUNED_PARTS | {"dcp": False},
     "+ delete-cut-paste": TUNED_PARTS | {"cycle": False},
+    "+ delete-cut-paste, 3/4 labelled": TUNED_PARTS | {"cycle": False, "labelled": 0.75},
     "both with matched sources": TUNED_PARTS | {"sources": MATCHED_SOURCES},
     "both fine-tuning the pre-trained model": TUNED_PARTS | {"init": "parent"},
     "both training a new model": TUNED_PARTS | {"init": "scratch"},
 }
 """The tuned mixed stage without some of its parts (with both it is the ``semim`` row), with
 delete-cut-paste pasting the best-seen of MATCHED_SOURCES source objects instead of a random one,
-and with its weights starting from the pre-trained model (``mixed_init="parent"``) or a new one."""
+with its weights starting from the pre-trained model (``mixed_init="parent"``) or a new one, and
+with three quarters of each mixed batch labelled pairs instead of half (the same steps: it sees
+fewer pseudo pairs, and more labelled ones, than the tuned stage)."""
 
 
 @dataclass(frozen=True)
@@ -94,7 +103,7 @@ class Stage:
 
     @property
     def checkpoint(self) -> Path:
-        slug = self.variant.replace("+ ", "plus-").replace(" ", "-") if self.variant else self.method
+        slug = re.sub(r"[^a-z0-9]+", "-", self.variant.replace("+ ", "plus-")) if self.variant else self.method
         return self.folder / f"{slug}.pt"
 
     @property
@@ -138,7 +147,7 @@ def plan(args: argparse.Namespace) -> list[Stage]:
     for r in args.ratios:
         for seed in args.seeds:
             stages += [Stage(method, r, seed, args.out) for method in rows]
-        if math.isclose(r, args.ablation_ratio):
+        if any(math.isclose(r, a) for a in args.ablation_ratios):
             stages += [Stage("ablation", r, seed, args.out, v) for seed in args.seeds for v in args.ablation_variants]
     return stages + [Stage("supervised", 1.0, seed, args.out) for seed in args.seeds]
 
@@ -214,8 +223,25 @@ def pseudo_labels_for(
     return pseudo
 
 
+def reuse_stage(stage: Stage, trained: Path) -> dict | None:
+    """Link the model (and the pseudo labels) of ``stage`` from the run whose --out is ``trained``
+    into this run's folder; -> that stage's report (its minutes and steps), None when it has none."""
+    source = replace(stage, root=trained)
+    if not source.marker(".done").is_file():
+        return None
+    for path in [source.checkpoint, *source.folder.glob("pseudo-*.pkl")]:
+        target = stage.folder / path.name
+        if not target.exists():
+            os.link(path, target)
+    return pickle.loads(source.marker(".report.pkl").read_bytes())
+
+
 def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSequence],
               test_set: list[LabelledSequence], base: SemimConfig) -> None:  # fmt: skip
+    reused = reuse_stage(stage, args.checkpoints_from) if args.checkpoints_from else None
+    if reused is not None:
+        finish_stage(stage, test_set, reused["minutes"], reused["steps"])
+        return
     n_labelled = labelled_count(stage.ratio, len(train_set))
     labelled, rest = train_set[:n_labelled], train_set[n_labelled:]
     config = method_config(base, stage.method, stage.seed, args.tuned_weight, args.tuned_init)
@@ -234,7 +260,8 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
         motion = replace(mixed.motion_augment, source_candidates=parts["sources"],
                          probability=mixed.motion_augment.probability if parts["dcp"] else 0.0)  # fmt: skip
         mixed = replace(mixed, cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0, motion_augment=motion,
-                        mixed_init=parts["init"] or mixed.mixed_init)  # fmt: skip
+                        mixed_init=parts["init"] or mixed.mixed_init,
+                        labelled_fraction=parts["labelled"] or mixed.labelled_fraction)  # fmt: skip
         mixed_train(labelled, pseudo, mixed, stage.checkpoint, stage.folder / "supervised.pt", progress=False)
         steps += pretrained_steps if mixed.mixed_init == "parent" else 0  # the steps its model has had
     finish_stage(stage, test_set, (time.perf_counter() - begun) / 60, steps)
@@ -292,13 +319,14 @@ def assemble(args: argparse.Namespace, stages: list[Stage], train_set: list[Labe
     write_results(rows, args.results)
     plot_table(rows, args.results.with_suffix(".png"))
     table = format_table(rows)
-    for seed in args.seeds:
-        ablation = {s.variant: results[s]["report"] for s in stages if s.method == "ablation" and s.seed == seed}
-        both = [results[s]["report"] for s in stages if s.method == "semim" and s.seed == seed
-                and math.isclose(s.ratio, args.ablation_ratio)]  # fmt: skip
-        if ablation:  # beside the tuned row (both parts) when it was trained too
-            heading = f"\n\nAblation at {round(args.ablation_ratio * 100)}% labelled, seed {seed}:\n"
-            table += heading + format_comparison(ablation | ({"SEMIM (both)": both[0]} if both else {}))
+    for ratio in args.ablation_ratios:
+        for seed in args.seeds:
+            at = [s for s in stages if s.seed == seed and math.isclose(s.ratio, ratio)]
+            ablation = {s.variant: results[s]["report"] for s in at if s.method == "ablation"}
+            both = [results[s]["report"] for s in at if s.method == "semim"]
+            if ablation:  # beside the tuned row (both parts) when it was trained too
+                heading = f"\n\nAblation at {round(ratio * 100)}% labelled, seed {seed}:\n"
+                table += heading + format_comparison(ablation | ({"SEMIM (both)": both[0]} if both else {}))
     table += "\n\nPseudo labels of the unlabelled training sequences against their hidden truth:\n\n"
     table += pseudo_label_table(stages, train_set)
     minutes = sum(r["minutes"] for r in results.values())
@@ -333,7 +361,8 @@ def argument_parser(description: str = __doc__) -> argparse.ArgumentParser:
     parser.add_argument("--max-steps-per-epoch", type=int, default=60)
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
                         help="the table's rows to train (default: all; supervised is always trained)")  # fmt: skip
-    parser.add_argument("--ablation-ratio", type=float, default=0.2, help="ratio of the ablation; 0: none")
+    parser.add_argument("--ablation-ratios", type=float, nargs="+", default=[0.2],
+                        help="ratios of the ablation (0: none)")  # fmt: skip
     parser.add_argument(
         "--ablation-variants",
         nargs="+",
@@ -342,6 +371,8 @@ def argument_parser(description: str = __doc__) -> argparse.ArgumentParser:
         metavar="VARIANT",
         help=f"variants of the ablation (default: all: {list(ABLATION)})",
     )
+    parser.add_argument("--checkpoints-from", type=Path, default=None, metavar="OUT",
+                        help="test the stages done under that run's --out here instead of training them")  # fmt: skip
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--report-only", action="store_true",
                         help="train nothing: write the results and the table from the stages done so far")  # fmt: skip
