@@ -17,7 +17,9 @@ Rows (label_efficiency_table.METHODS), per ratio and seed:
   every pseudo pair weighing lambda = 0.1) on the cpu network;
 - ``semim``: SEMIM as tuned here (``semim_preset("cpu")``: the offline labeller's pseudo labels, each
   pair weighed lambda x its confidence) with lambda = ``--tuned-weight``, its mixed stage starting
-  from the pre-trained model (``--tuned-init parent``) or a new one (``scratch``, the paper's).
+  from the pre-trained model (``--tuned-init parent``) or a new one (``scratch``, the paper's),
+  with delete-cut-paste and without the cycle loss, three quarters of each batch labelled pairs
+  (TUNED_PARTS).
 At 100 % there is nothing unlabelled: that column has the supervised row only. The ablation at
 ``--ablation-ratios`` (0: none) trains the tuned mixed stage without the cycle loss and/or
 delete-cut-paste (ABLATION), for every seed.
@@ -68,23 +70,26 @@ from autolabel.train.pairs import build_pair_specs
 CATEGORY = "Car"
 MATCHED_SOURCES = 32
 """Source draws of the matched delete-cut-paste variant (MotionAugmentConfig.source_candidates)."""
-TUNED_PARTS = {"cycle": True, "dcp": True, "sources": 1, "init": None, "labelled": None}
-"""The tuned mixed stage's parts (the ``semim`` row); ``init`` None: ``--tuned-init``; ``labelled``
-None: the preset's labelled share of a mixed batch."""
+METHOD_PARTS = {"cycle": True, "dcp": True, "sources": 1, "init": None, "labelled": None}
+"""The mixed stage with both of SEMIM's parts, the cycle loss and delete-cut-paste, as the cpu
+preset has them (the tuned row until 25 Dec); ``init`` None: ``--tuned-init``; ``labelled`` None:
+the preset's labelled share of a mixed batch (half)."""
+TUNED_PARTS = METHOD_PARTS | {"cycle": False, "labelled": 0.75}
+"""The tuned mixed stage (the ``semim`` row): delete-cut-paste without the cycle loss, three
+quarters of each batch labelled pairs; chosen among "both", "+ delete-cut-paste" and this on the
+seed-404 test set at 20 % (benchmarks/results/label_efficiency.md), scored on seed 505."""
 ABLATION = {
-    "pseudo labels only": TUNED_PARTS | {"cycle": False, "dcp": False},
-    "+ cycle loss": TUNED_PARTS | {"dcp": False},
-    "+ delete-cut-paste": TUNED_PARTS | {"cycle": False},
-    "+ delete-cut-paste, 3/4 labelled": TUNED_PARTS | {"cycle": False, "labelled": 0.75},
-    "both with matched sources": TUNED_PARTS | {"sources": MATCHED_SOURCES},
-    "both fine-tuning the pre-trained model": TUNED_PARTS | {"init": "parent"},
-    "both training a new model": TUNED_PARTS | {"init": "scratch"},
+    "pseudo labels only": METHOD_PARTS | {"cycle": False, "dcp": False},
+    "+ cycle loss": METHOD_PARTS | {"dcp": False},
+    "+ delete-cut-paste": METHOD_PARTS | {"cycle": False},
+    "both": METHOD_PARTS,
+    "both with matched sources": METHOD_PARTS | {"sources": MATCHED_SOURCES},
+    "both fine-tuning the pre-trained model": METHOD_PARTS | {"init": "parent"},
+    "both training a new model": METHOD_PARTS | {"init": "scratch"},
 }
-"""The tuned mixed stage without some of its parts (with both it is the ``semim`` row), with
-delete-cut-paste pasting the best-seen of MATCHED_SOURCES source objects instead of a random one,
-with its weights starting from the pre-trained model (``mixed_init="parent"``) or a new one, and
-with three quarters of each mixed batch labelled pairs instead of half (the same steps: it sees
-fewer pseudo pairs, and more labelled ones, than the tuned stage)."""
+"""The mixed stage with neither, either or both of SEMIM's parts (half of each batch labelled),
+with delete-cut-paste pasting the best-seen of MATCHED_SOURCES source objects instead of a random
+one, and with its weights starting from the pre-trained model (``mixed_init="parent"``) or a new one."""
 
 
 @dataclass(frozen=True)
@@ -323,10 +328,10 @@ def assemble(args: argparse.Namespace, stages: list[Stage], train_set: list[Labe
         for seed in args.seeds:
             at = [s for s in stages if s.seed == seed and math.isclose(s.ratio, ratio)]
             ablation = {s.variant: results[s]["report"] for s in at if s.method == "ablation"}
-            both = [results[s]["report"] for s in at if s.method == "semim"]
-            if ablation:  # beside the tuned row (both parts) when it was trained too
+            tuned = [results[s]["report"] for s in at if s.method == "semim"]
+            if ablation:  # beside the tuned row when it was trained too
                 heading = f"\n\nAblation at {round(ratio * 100)}% labelled, seed {seed}:\n"
-                table += heading + format_comparison(ablation | ({"SEMIM (both)": both[0]} if both else {}))
+                table += heading + format_comparison(ablation | ({"SEMIM (tuned)": tuned[0]} if tuned else {}))
     table += "\n\nPseudo labels of the unlabelled training sequences against their hidden truth:\n\n"
     table += pseudo_label_table(stages, train_set)
     minutes = sum(r["minutes"] for r in results.values())

@@ -56,12 +56,16 @@ class DemoConfig:
         demo's 300 steps a new network trained from scratch on both sets only caught up with it.
         It starts at the pre-training's last learning rate (the cpu preset's 3e-3 decayed once):
         restarting at 3e-3 lost 1-2 Success of the pre-trained model's on the sets of seeds 1
-        and 2 (benchmarks/results/demo_semim.md).
+        and 2 (benchmarks/results/demo_semim.md). Its mixed stage is the label-efficiency table's
+        tuned one, chosen on that benchmark's seed-404 test set: no cycle loss, three quarters of
+        each batch labelled pairs (benchmarks/results/label_efficiency.md).
         """
         return {
             "mode": "offline",
             "mixed_init": "parent",
             "mixed_lr": 3e-4,
+            "cycle_weight": 0.0,
+            "labelled_fraction": 0.75,
             "categories": [CATEGORY],
             "pretrain_epochs": self.epochs,
             "mixed_epochs": self.epochs,
