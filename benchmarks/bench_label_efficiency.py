@@ -21,8 +21,8 @@ Rows (label_efficiency_table.METHODS), per ratio and seed:
   with delete-cut-paste and without the cycle loss, three quarters of each batch labelled pairs
   (TUNED_PARTS).
 At 100 % there is nothing unlabelled: that column has the supervised row only. The ablation at
-``--ablation-ratios`` (0: none) trains the tuned mixed stage without the cycle loss and/or
-delete-cut-paste (ABLATION), for every seed.
+``--ablation-ratios`` (0: none) trains the mixed stage with neither, either or both of the cycle
+loss and delete-cut-paste, and the other variants of ABLATION, for every seed.
 
 The models do not depend on the test set: ``--checkpoints-from`` another run's ``--out`` tests the
 stages that run trained on this run's test set instead of training them again (to choose a recipe
