@@ -241,6 +241,15 @@ def reuse_stage(stage: Stage, trained: Path) -> dict | None:
     return pickle.loads(source.marker(".report.pkl").read_bytes())
 
 
+def with_parts(mixed: SemimConfig, parts: dict) -> SemimConfig:
+    """``mixed`` (a mixed stage's settings) with the parts of TUNED_PARTS or an ABLATION variant."""
+    motion = replace(mixed.motion_augment, source_candidates=parts["sources"],
+                     probability=mixed.motion_augment.probability if parts["dcp"] else 0.0)  # fmt: skip
+    return replace(mixed, cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0, motion_augment=motion,
+                   mixed_init=parts["init"] or mixed.mixed_init,
+                   labelled_fraction=parts["labelled"] or mixed.labelled_fraction)  # fmt: skip
+
+
 def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSequence],
               test_set: list[LabelledSequence], base: SemimConfig) -> None:  # fmt: skip
     reused = reuse_stage(stage, args.checkpoints_from) if args.checkpoints_from else None
@@ -261,12 +270,7 @@ def run_stage(stage: Stage, args: argparse.Namespace, train_set: list[LabelledSe
         pseudo = pseudo_labels_for(stage, rest, pretraining)
         # The mixed stage's epochs cover its labelled pairs as often as pre-training did.
         mixed, steps = stage_config(config, labelled, mixed_steps, args.max_steps_per_epoch)
-        parts = ABLATION.get(stage.variant, TUNED_PARTS)
-        motion = replace(mixed.motion_augment, source_candidates=parts["sources"],
-                         probability=mixed.motion_augment.probability if parts["dcp"] else 0.0)  # fmt: skip
-        mixed = replace(mixed, cycle_weight=mixed.cycle_weight if parts["cycle"] else 0.0, motion_augment=motion,
-                        mixed_init=parts["init"] or mixed.mixed_init,
-                        labelled_fraction=parts["labelled"] or mixed.labelled_fraction)  # fmt: skip
+        mixed = with_parts(mixed, ABLATION.get(stage.variant, TUNED_PARTS))
         mixed_train(labelled, pseudo, mixed, stage.checkpoint, stage.folder / "supervised.pt", progress=False)
         steps += pretrained_steps if mixed.mixed_init == "parent" else 0  # the steps its model has had
     finish_stage(stage, test_set, (time.perf_counter() - begun) / 60, steps)

@@ -47,6 +47,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
 from bench_label_efficiency import (  # noqa: E402
+    TUNED_PARTS,
     Stage,
     argument_parser,
     benchmark_data,
@@ -59,6 +60,7 @@ from bench_label_efficiency import (  # noqa: E402
     ready,
     run_stage,
     stage_config,
+    with_parts,
     work_through,
 )
 from label_efficiency_table import ResultRow, read_results, write_results  # noqa: E402
@@ -140,6 +142,7 @@ def run_relabelled(
     begun = time.perf_counter()
     pseudo = pseudo_labels_for(stage, rest, config, model=parent.checkpoint, tag=RELABEL_TAG)
     mixed, steps = stage_config(config, labelled, budget - budget // 2, args.max_steps_per_epoch)
+    mixed = with_parts(mixed, TUNED_PARTS | {"init": "parent"})  # round 1's recipe (run_stage's)
     mixed_train(labelled, pseudo, mixed, stage.checkpoint, parent.checkpoint, progress=False)
     finish_stage(stage, test_set, (time.perf_counter() - begun) / 60, steps)
 
